@@ -7,8 +7,8 @@ import argparse
 import time
 from pathlib import Path
 
-# The method the demo runs. Switch to "horyon" when a trained Horyon model ships with the package.
-DEFAULT_METHOD = "xfeat"
+from horyon.pipeline.registry import DEFAULT_METHOD
+
 DEMO_SPLIT = "train"
 
 

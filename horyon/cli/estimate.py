@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 
 from horyon.errors import HoryonInputError
+from horyon.pipeline.registry import DEFAULT_METHOD
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -33,7 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     m = p.add_argument_group("method")
     from horyon.pipeline import available_crops, available_methods
 
-    m.add_argument("--method", default="xfeat", choices=available_methods(), help="correspondence method (default xfeat)")
+    m.add_argument("--method", default=DEFAULT_METHOD, choices=available_methods(),
+                   help=f"correspondence method (default {DEFAULT_METHOD})")
     m.add_argument("--matcher", choices=["mnn", "lighterglue"], help="xfeat's matcher (default mnn)")
     m.add_argument("--checkpoint", type=Path, help="model checkpoint (method horyon; also --crop self)")
     m.add_argument("--detector", help="GroundingDINO folder or hub id (with --crop gdino)")

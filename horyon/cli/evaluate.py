@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from horyon.pipeline.registry import DEFAULT_METHOD
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
@@ -19,7 +21,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--models", default="models_eval", help="model folder for the metrics (default models_eval)")
     p.add_argument("--pairs", help="pair list CSV (horyon pairs)")
     src = p.add_mutually_exclusive_group()
-    src.add_argument("--method", help="gt, identity (sanity checks) or a pipeline method: sift, xfeat, horyon, ...")
+    src.add_argument("--method", help="gt, identity (sanity checks) or a pipeline method: sift, xfeat, horyon, ... "
+                     f"(default {DEFAULT_METHOD} unless --poses is given)")
     src.add_argument("--poses", help="predictions.csv: pair_id,r11..r33,tx_mm,ty_mm,tz_mm (T_A→Q, mm) made elsewhere")
     p.add_argument("--crop", default="oracle", choices=["oracle", "none", "gdino", "self"], help="localisation (default oracle)")
     p.add_argument("--mask", default="oracle", choices=["oracle", "predicted"], help="mask source (default oracle)")
@@ -55,7 +58,7 @@ def run(args: argparse.Namespace) -> int:
         dataset=Path(args.dataset),
         pairs=Path(args.pairs),
         out=Path(args.out),
-        method=args.method,
+        method=args.method if args.method or args.poses else DEFAULT_METHOD,
         poses=Path(args.poses) if args.poses else None,
         split=args.split,
         format=args.format,

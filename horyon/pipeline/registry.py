@@ -30,6 +30,10 @@ CORRESPONDENCES: dict[str, Factory] = {
 
 MASK_MODES = ("oracle", "predicted", "none")
 
+#: The correspondence method ``horyon demo``, ``horyon estimate`` and ``horyon evaluate`` run when none is
+#: named: the best offline method on lmo-s2 with oracle crop and mask (issue 8, docs/RESULTS.md).
+DEFAULT_METHOD = "xfeat"
+
 
 def register_localiser(name: str, factory: Factory) -> None:
     """Add (or replace) a localiser: ``factory(**options)`` returns a :class:`~horyon.pipeline.stages.Localiser`."""
