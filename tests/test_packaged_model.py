@@ -14,3 +14,19 @@ def test_packaged_checkpoint_loads_without_a_path():
     assert out.features.shape == (1, model.config.feature_dim, S // 2, S // 2)
     assert torch.allclose(out.features.norm(dim=1), torch.ones(1, S // 2, S // 2), atol=1e-4)
     assert out.mask_logits.shape == (1, 1, S // 2, S // 2)
+
+
+def test_configs_lite_yaml_is_the_recipe_of_the_packaged_checkpoint():
+    """`horyon train --config configs/lite.yaml` reruns the shipped model's recipe (only output_dir differs)."""
+    import json
+    from pathlib import Path
+
+    from safetensors import safe_open
+
+    from horyon.train.config import load_train_config
+
+    with safe_open(str(default_checkpoint_path()), "pt") as f:
+        shipped = json.loads(f.metadata()["train_config"])
+    recipe = load_train_config(Path(__file__).parents[1] / "configs" / "lite.yaml").to_dict()
+    shipped.pop("output_dir"), recipe.pop("output_dir")
+    assert recipe == shipped
