@@ -97,3 +97,27 @@ def test_tau_scales_with_feature_size_and_shapes_checked() -> None:
     out = HoryonOutput(torch.zeros(1, 4, 6, 6), torch.zeros(1, 1, 6, 6))
     with pytest.raises(HoryonInputError):
         horyon_loss(out, out, torch.ones(1, 5, 6, dtype=torch.bool), torch.ones(1, 6, 6, dtype=torch.bool), [(torch.zeros(0, dtype=torch.long),) * 2], LossConfig())
+
+
+def test_hardest_negative_matches_the_full_matrix_min_in_value_and_gradient() -> None:
+    from horyon.model.losses import hardest_negative_distance, pairwise_feature_distance
+
+    g = torch.Generator().manual_seed(0)
+    f = torch.randn(2, 50, 8, generator=g, requires_grad=True)
+    pool = torch.randn(2, 70, 8, generator=g, requires_grad=True)
+    xy, pool_xy = torch.rand(2, 50, 2, generator=g) * 20, torch.rand(2, 70, 2, generator=g) * 20
+    pool_xy[1] = xy[1, :1]  # batch 1: every candidate within τ of match 0 → +inf there
+    tau = 6.0
+
+    def reference(f, pool):
+        d = pairwise_feature_distance(f, pool)
+        return d.masked_fill(torch.cdist(xy, pool_xy) < tau, float("inf")).min(dim=2).values
+
+    ours, ref = hardest_negative_distance(f, xy, pool, pool_xy, tau), reference(f, pool)
+    assert torch.equal(torch.isinf(ours), torch.isinf(ref)) and torch.isinf(ours).any()
+    finite = torch.isfinite(ref)
+    assert torch.allclose(ours[finite], ref[finite], atol=1e-6)
+    weights = torch.rand(ours.shape, generator=g)
+    grads = [torch.autograd.grad((w * torch.where(finite, x, 0.0)).sum(), (f, pool)) for x, w in ((ours, weights), (ref, weights))]
+    for a, b in zip(*grads):
+        assert torch.allclose(a, b, atol=1e-5)

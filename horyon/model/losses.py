@@ -47,10 +47,17 @@ def hardest_negative_distance(
 
     f (B, M, D) features at pixel coords xy (B, M, 2); pool_f (B, P, D) at pool_xy (B, P, 2);
     τ in the same pixels → (B, M); +inf where no candidate is far enough.
+
+    The search over the (B, M, P) distances runs without autograd and only the chosen negative's
+    distance is recomputed with it: the gradient of a min flows to its argmin alone, so this is the
+    same gradient without keeping (and back-propagating through) the whole matrix.
     """
-    d = pairwise_feature_distance(f, pool_f)
-    near = torch.cdist(xy.to(d.dtype), pool_xy.to(d.dtype)) < tau_px
-    return d.masked_fill(near, float("inf")).min(dim=2).values
+    with torch.no_grad():
+        d = pairwise_feature_distance(f, pool_f)
+        near = torch.cdist(xy.to(d.dtype), pool_xy.to(d.dtype)) < tau_px
+        best, idx = d.masked_fill(near, float("inf")).min(dim=2)
+    hardest = torch.gather(pool_f, 1, idx.unsqueeze(-1).expand(-1, -1, pool_f.shape[-1]))
+    return torch.where(torch.isinf(best), best, feature_distance(f, hardest))
 
 
 def negative_loss(
