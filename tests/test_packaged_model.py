@@ -21,12 +21,10 @@ def test_configs_lite_yaml_is_the_recipe_of_the_packaged_checkpoint():
     import json
     from pathlib import Path
 
-    from safetensors import safe_open
-
+    from horyon.model import read_checkpoint
     from horyon.train.config import load_train_config
 
-    with safe_open(str(default_checkpoint_path()), "pt") as f:
-        shipped = json.loads(f.metadata()["train_config"])
+    shipped = json.loads(read_checkpoint(default_checkpoint_path())[2]["train_config"])
     recipe = load_train_config(Path(__file__).parents[1] / "configs" / "lite.yaml").to_dict()
     shipped.pop("output_dir"), recipe.pop("output_dir")
     assert recipe == shipped

@@ -56,8 +56,7 @@ def hardest_negative_distance(
         d = pairwise_feature_distance(f, pool_f)
         near = torch.cdist(xy.to(d.dtype), pool_xy.to(d.dtype)) < tau_px
         best, idx = d.masked_fill(near, float("inf")).min(dim=2)
-    hardest = torch.gather(pool_f, 1, idx.unsqueeze(-1).expand(-1, -1, pool_f.shape[-1]))
-    return torch.where(torch.isinf(best), best, feature_distance(f, hardest))
+    return torch.where(torch.isinf(best), best, feature_distance(f, _gather(pool_f, idx)))
 
 
 def negative_loss(
