@@ -17,14 +17,18 @@ def test_packaged_checkpoint_loads_without_a_path():
 
 
 def test_configs_lite_yaml_is_the_recipe_of_the_packaged_checkpoint():
-    """`horyon train --config configs/lite.yaml` reruns the shipped model's recipe (only output_dir differs)."""
+    """`horyon train --config configs/lite.yaml` reruns the shipped model's recipe (only output_dir differs).
+
+    The stored recipe is read through TrainConfig, so options added after the checkpoint was trained take
+    their defaults, which must be the behaviour it was trained with (new options default to off).
+    """
     import json
     from pathlib import Path
 
     from horyon.model import read_checkpoint
-    from horyon.train.config import load_train_config
+    from horyon.train.config import TrainConfig, load_train_config
 
-    shipped = json.loads(read_checkpoint(default_checkpoint_path())[2]["train_config"])
+    shipped = TrainConfig.from_dict(json.loads(read_checkpoint(default_checkpoint_path())[2]["train_config"])).to_dict()
     recipe = load_train_config(Path(__file__).parents[1] / "configs" / "lite.yaml").to_dict()
     shipped.pop("output_dir"), recipe.pop("output_dir")
     assert recipe == shipped

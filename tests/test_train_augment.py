@@ -1,10 +1,18 @@
-"""Colour jitter ranges and flip geometry (plain torch)."""
+"""Colour jitter ranges, camera degradation and flip geometry (plain torch)."""
 
 from __future__ import annotations
 
 import torch
 
-from horyon.train.augment import JitterParams, colour_jitter, flip_intrinsics, flip_maps, grayscale, rotate_hue, sample_jitter
+from horyon.train.augment import (
+    DegradeParams,
+    JitterParams,
+    colour_jitter,
+    degrade,
+    gaussian_blur,
+    sample_degrade,
+)
+from horyon.train.augment import flip_intrinsics, flip_maps, grayscale, rotate_hue, sample_jitter
 
 
 def _img(seed=0):
@@ -47,6 +55,36 @@ def test_hue_rotation_keeps_luma_and_gray_pixels():
     g = torch.full((3, 4, 4), 0.4)
     assert torch.allclose(rotate_hue(g, 0.3), g, atol=1e-6)
     assert torch.allclose(rotate_hue(rotate_hue(x, 0.1), -0.1), x, atol=1e-5)
+
+
+def test_blur_keeps_mass_and_matches_the_gaussian_profile():
+    x = torch.zeros(3, 41, 41)
+    x[:, 20, 20] = 1.0
+    sigma = 2.0
+    y = gaussian_blur(x, sigma)
+    assert torch.allclose(y.sum(dim=(-2, -1)), torch.ones(3), atol=1e-5)  # an interior impulse keeps its mass
+    r = torch.arange(-6, 7, dtype=torch.float32)
+    g1 = torch.exp(-0.5 * (r / sigma) ** 2)
+    expected = torch.outer(g1, g1) / torch.outer(g1, g1).sum()
+    assert torch.allclose(y[0, 14:27, 14:27], expected, atol=1e-4)  # separable 2D Gaussian, kernel radius 3σ
+    assert torch.equal(gaussian_blur(x, 0.0), x)  # σ below 0.3 px: unchanged
+    const = torch.full((3, 8, 9), 0.4)
+    assert torch.allclose(gaussian_blur(const, 3.0), const, atol=1e-6)  # reflect padding: no dark border
+
+
+def test_degrade_draws_blur_in_source_pixels_and_keeps_the_unit_range():
+    g = torch.Generator().manual_seed(0)
+    draws = [sample_degrade(1.5, 0.03, 4.0, g) for _ in range(300)]
+    s = torch.tensor([d.blur_sigma_px for d in draws])
+    n = torch.tensor([d.noise_std for d in draws])
+    assert s.min() >= 0 and s.max() <= 1.5 * 4.0 and s.max() > 5.0  # σ_src × crop scale, spans the range
+    assert n.min() >= 0 and n.max() <= 0.03 and n.max() > 0.025
+    x = _img()
+    y = degrade(x, DegradeParams(1.0, 0.05), torch.Generator().manual_seed(1))
+    assert y.shape == x.shape and y.min() >= 0 and y.max() <= 1
+    assert torch.equal(degrade(x, DegradeParams()), x)
+    noisy = degrade(torch.full((3, 64, 64), 0.5), DegradeParams(0.0, 0.05), torch.Generator().manual_seed(2))
+    assert abs(float(noisy.std()) - 0.05) < 0.005
 
 
 def test_flipped_intrinsics_back_project_to_the_same_point():

@@ -46,6 +46,8 @@ def test_overrides_apply_over_file(tmp_path):
         ("data.prompt_variants=[shouting]", "prompt_variants"),
         ("augment.flip_mode=diagonal", "flip_mode"),
         ("augment.hflip_p=1.5", "hflip_p"),
+        ("augment.blur_sigma_px=-1", "blur_sigma_px"),
+        ("augment.noise_std=0.9", "noise_std"),
         ("model.crop_size=big", "model.crop_size"),
         ("justtext", "key=value"),
     ],

@@ -95,6 +95,26 @@ def test_encoder_cache_build_resume_and_flips(lmo, encoder_model, tmp_path):
                     cache_fingerprint(encoder_model.config.to_dict(), 1.1, other, aug, "lmo", 0), progress=False)
 
 
+def test_degradation_is_baked_into_jittered_copies_and_fingerprinted(lmo, encoder_model, tmp_path):
+    from horyon.train.cache import build_cache, cache_fingerprint
+
+    ds, pairs = lmo
+    loader = ViewLoader(ds, CROP)
+    views = [pairs[0].view_a]
+    prompts = [ds.prompts()[pairs[0].obj_id]["standard"]]
+    cc = CacheConfig(enabled=True, copies=2, views_per_shard=2)
+    plain_aug, deg_aug = AugmentConfig(), AugmentConfig(blur_sigma_px=1.5, noise_std=0.03)
+    fp_plain = cache_fingerprint(encoder_model.config.to_dict(), 1.1, cc, plain_aug, "lmo", 0)
+    fp_deg = cache_fingerprint(encoder_model.config.to_dict(), 1.1, cc, deg_aug, "lmo", 0)
+    assert "degrade" not in fp_plain and fp_deg["degrade"] == [1.5, 0.03]  # caches built before the option stay valid
+    plain = build_cache(encoder_model, loader, views, prompts, tmp_path / "plain", cc, plain_aug, fp_plain, progress=False)
+    deg = build_cache(encoder_model, loader, views, prompts, tmp_path / "deg", cc, deg_aug, fp_deg, progress=False)
+    key = view_key(views[0])
+    assert torch.equal(plain.image_maps(key, 0)["s2"], deg.image_maps(key, 0)["s2"])  # copy 0 stays clean
+    assert not torch.equal(plain.image_maps(key, 1)["s2"], deg.image_maps(key, 1)["s2"])  # same jitter, + blur/noise
+    assert loader(views[0]).crop_px_per_src_px > 0
+
+
 def _cfg(root, out, steps, cached=False, extra=()):
     over = [f"data.root={root}", "data.split=test", "data.num_pairs=4", "data.val_on_train=true", "data.max_val_pairs=2",
             "data.min_matches=10", f"optim.max_steps={steps}", "optim.batch_size=2", "trainer.accelerator=cpu",

@@ -1,4 +1,5 @@
-"""Training augmentations in plain torch: colour jitter, and flips of a view with its geometry.
+"""Training augmentations in plain torch: colour jitter, camera degradation (blur, noise), and flips of a
+view with its geometry.
 
 A flipped view keeps every 3D point: its feature-grid intrinsics become ``fx → −fx, cx → w − cx``
 (horizontal) or ``fy → −fy, cy → h − cy`` (vertical), so back-projecting a flipped pixel with the flipped
@@ -66,6 +67,55 @@ def colour_jitter(rgb: torch.Tensor, p: JitterParams) -> torch.Tensor:
     gray = grayscale(out)
     out = ((out - gray) * p.saturation + gray).clamp(0.0, 1.0)
     return rotate_hue(out, p.hue).clamp(0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class DegradeParams:
+    """One camera-degradation draw: Gaussian blur σ in crop pixels, additive noise std in [0, 1] units."""
+
+    blur_sigma_px: float = 0.0
+    noise_std: float = 0.0
+
+
+def sample_degrade(
+    max_blur_sigma_src_px: float, max_noise_std: float, crop_px_per_src_px: float, generator: torch.Generator | None = None
+) -> DegradeParams:
+    """σ uniform in ``[0, max_blur_sigma_src_px]`` source-image pixels (scaled to the crop), std uniform in ``[0, max]``.
+
+    The blur is drawn in source pixels because that is where a real camera blurs: a small object
+    upsampled ×5 into the crop is five times blurrier there than a large one.
+    """
+    u = torch.rand(2, generator=generator, dtype=torch.float64).tolist()
+    return DegradeParams(max_blur_sigma_src_px * u[0] * float(crop_px_per_src_px), max_noise_std * u[1])
+
+
+def gaussian_blur(rgb: torch.Tensor, sigma_px: float) -> torch.Tensor:
+    """Separable Gaussian blur of (..., C, H, W) with σ in pixels (kernel radius 3σ, reflect padding)."""
+    if sigma_px < 0.3:
+        return rgb
+    radius = max(1, min(int(math.ceil(3.0 * sigma_px)), min(rgb.shape[-2:]) - 1))
+    x = torch.arange(-radius, radius + 1, dtype=rgb.dtype, device=rgb.device)
+    k = torch.exp(-0.5 * (x / sigma_px) ** 2)
+    k = k / k.sum()
+    shape = rgb.shape
+    flat = rgb.reshape(-1, 1, *shape[-2:])
+    flat = torch.nn.functional.pad(flat, (radius, radius, 0, 0), mode="reflect")
+    flat = torch.nn.functional.conv2d(flat, k.view(1, 1, 1, -1))
+    flat = torch.nn.functional.pad(flat, (0, 0, radius, radius), mode="reflect")
+    flat = torch.nn.functional.conv2d(flat, k.view(1, 1, -1, 1))
+    return flat.reshape(shape)
+
+
+def degrade(rgb: torch.Tensor, p: DegradeParams, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Blur then add Gaussian noise to (..., 3, H, W) floats in [0, 1]; clamps to [0, 1].
+
+    Renders are sharp and noiseless (one ray per pixel, aliased edges); real crops are neither.
+    """
+    out = gaussian_blur(rgb, p.blur_sigma_px)
+    if p.noise_std > 0.0:
+        noise = torch.randn(out.shape, generator=generator, dtype=out.dtype) * p.noise_std
+        out = out + noise.to(out.device)
+    return out.clamp(0.0, 1.0)
 
 
 def flip_intrinsics(K: torch.Tensor, h: int, w: int, horizontal: bool) -> torch.Tensor:

@@ -5,10 +5,10 @@ Layout of ``DIR``::
     meta.json              what the cache was built for (encoder config, crop, jitter, dataset); checked on reuse
     index.json             view key → shard file; rewritten atomically after each finished shard
     shards/NNNNN.safetensors   per view: ``{key}/c{copy}/{map}`` float16 image maps (copy 0 unjittered,
-                           copies 1.. colour-jittered), ``{key}/mask|depth_m|K|T_m2c_mm|obj_id`` geometry
+                           copies 1.. colour-jittered and, when set, blurred and noised), ``{key}/mask|depth_m|K|T_m2c_mm|obj_id`` geometry
     text.safetensors + text.json   token features (L_real, D) float32 per prompt string
 
-Colour jitter cannot be applied to cached features, hence the ``copies`` pre-jittered versions per view.
+Colour jitter and degradation cannot be applied to cached features, hence the ``copies`` pre-jittered versions per view.
 Flips can: mirroring every cached map (and the mask, depth, K and matches, as :mod:`horyon.train.data`
 does) is an exact mirror of the head's input. It is not bit-identical to encoding a mirrored image (CNN
 filters are not mirror-symmetric), but it is a consistent mirrored sample, which is what the
@@ -30,7 +30,7 @@ from safetensors.torch import save_file
 
 from horyon.errors import HoryonInputError
 from horyon.io.images import atomic_write_text
-from horyon.train.augment import colour_jitter, sample_jitter
+from horyon.train.augment import colour_jitter, degrade, sample_degrade, sample_jitter
 from horyon.train.config import AugmentConfig, CacheConfig
 from horyon.train.data import ViewGeometry, ViewLoader, view_key
 from horyon.train.progress import track
@@ -42,7 +42,7 @@ FORMAT = 1
 def cache_fingerprint(model_config: dict, crop_margin: float, cache: CacheConfig, augment: AugmentConfig, dataset: str, seed: int) -> dict:
     """Everything the cached tensors depend on; a cache is reused only when this matches."""
     encoder_keys = ("family", "crop_size", "use_xfeat_skip", "max_text_tokens", "gdino_name_or_path", "gdino_config")
-    return {
+    fp = {
         "format": FORMAT,
         "encoder": {k: model_config.get(k) for k in encoder_keys},
         "crop_margin": float(crop_margin),
@@ -51,6 +51,9 @@ def cache_fingerprint(model_config: dict, crop_margin: float, cache: CacheConfig
         "dataset": dataset,
         "seed": int(seed),
     }
+    if augment.blur_sigma_px > 0 or augment.noise_std > 0:  # absent when off: older caches stay valid
+        fp["degrade"] = [augment.blur_sigma_px, augment.noise_std]
+    return fp
 
 
 def _atomic_save(tensors: dict[str, torch.Tensor], path: Path) -> None:
@@ -205,7 +208,10 @@ def _encode_chunk(
                 continue
             g = torch.Generator().manual_seed(seed * 7919 + zlib.crc32(key.encode()) * 31 + copy)
             p = sample_jitter(augment.brightness, augment.contrast, augment.saturation, augment.hue, g)
-            images.append((key, copy, colour_jitter(rgb, p)))
+            im = colour_jitter(rgb, p)
+            if augment.blur_sigma_px > 0 or augment.noise_std > 0:
+                im = degrade(im, sample_degrade(augment.blur_sigma_px, augment.noise_std, geo.crop_px_per_src_px, g), g)
+            images.append((key, copy, im))
     bs = max(1, int(cache.batch_size))
     for i in range(0, len(images), bs):
         part = images[i : i + bs]

@@ -56,7 +56,9 @@ class DataConfig:
 
 @dataclass
 class AugmentConfig:
-    """Flips (matches updated) and colour jitter (factors drawn uniformly in ``[1-x, 1+x]``, hue in ``[-h, h]``).
+    """Flips (matches updated), colour jitter (factors drawn uniformly in ``[1-x, 1+x]``, hue in ``[-h, h]``)
+    and camera degradation: Gaussian blur with σ uniform in ``[0, blur_sigma_px]`` source-image pixels, then
+    Gaussian noise with std uniform in ``[0, noise_std]`` (both off by default).
 
     ``flip_mode``: ``"pair"`` flips both views the same way (a mirrored world, physically consistent),
     ``"independent"`` draws a flip per view.
@@ -69,6 +71,8 @@ class AugmentConfig:
     contrast: float = 0.3
     saturation: float = 0.3
     hue: float = 0.05
+    blur_sigma_px: float = 0.0  # max σ of a Gaussian blur, source-image pixels (0 = off)
+    noise_std: float = 0.0  # max std of additive Gaussian noise, intensity in [0, 1] (0 = off)
 
 
 @dataclass
@@ -169,6 +173,8 @@ class TrainConfig:
                 raise HoryonInputError(f"{where}: augment.{name} must be in [0, 1)")
         if not 0.0 <= self.augment.hue <= 0.5:
             raise HoryonInputError(f"{where}: augment.hue must be in [0, 0.5]")
+        if not 0.0 <= self.augment.blur_sigma_px <= 10.0 or not 0.0 <= self.augment.noise_std <= 0.5:
+            raise HoryonInputError(f"{where}: augment.blur_sigma_px must be in [0, 10] px and augment.noise_std in [0, 0.5]")
         if self.optim.batch_size < 1 or self.cache.copies < 1:
             raise HoryonInputError(f"{where}: optim.batch_size and cache.copies must be >= 1")
         if self.optim.max_steps <= 0 and self.optim.max_epochs <= 0:

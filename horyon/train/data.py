@@ -25,7 +25,7 @@ from horyon.data.pairs import PAIR_HEADER, Pair
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import SquareCrop, box_from_mask, square_crop_from_box
 from horyon.geometry.pose import invert_pose
-from horyon.train.augment import colour_jitter, flip_intrinsics, flip_maps, sample_jitter
+from horyon.train.augment import colour_jitter, degrade, flip_intrinsics, flip_maps, sample_degrade, sample_jitter
 from horyon.train.config import AugmentConfig, DataConfig
 
 # A training pair is a pair-list row (:class:`horyon.data.pairs.Pair`).
@@ -56,6 +56,7 @@ class ViewGeometry:
     K: np.ndarray  # (3, 3) float64, feature grid
     T_m2c_mm: np.ndarray  # (4, 4) float64
     obj_id: int
+    crop_px_per_src_px: float = 1.0  # resize factor of the crop (S / side of the square in the source image)
 
 
 class ViewLoader:
@@ -100,6 +101,7 @@ class ViewLoader:
             K=grid.intrinsics(frame.intrinsics).K,
             T_m2c_mm=instances[inst].T_m2c_mm,
             obj_id=instances[inst].obj_id,
+            crop_px_per_src_px=self.crop_size / crop.side,
         )
 
 
@@ -236,6 +238,8 @@ class PairDataset(torch.utils.data.Dataset):
             if self.augment is not None:
                 a = self.augment
                 rgb = colour_jitter(rgb, sample_jitter(a.brightness, a.contrast, a.saturation, a.hue, g))
+                if a.blur_sigma_px > 0 or a.noise_std > 0:
+                    rgb = degrade(rgb, sample_degrade(a.blur_sigma_px, a.noise_std, geo.crop_px_per_src_px, g), g)
             image = rgb
         idx = idx.long()
         for flip, horizontal in ((hflip, True), (vflip, False)):
