@@ -174,6 +174,31 @@ def test_two_step_training_then_resume(lmo_s2_root, encoder_model, tmp_path, cac
     assert any(not torch.equal(head2[k], head[k]) for k in head)
 
 
+def test_ema_head_is_validated_exported_and_resumed(lmo_s2_root, encoder_model, tmp_path):
+    from horyon.model.horyon import read_checkpoint
+    from horyon.train.run import train
+
+    out = tmp_path / "run"
+    ema = ["optim.ema_decay=0.5", "optim.ema_start_step=1", "optim.lr=1e-2"]
+    res = train(_cfg(lmo_s2_root, out, 3, True, ema), progress=False, encoder=encoder_model.encoder)
+    ckpt = torch.load(out / "checkpoints" / "last.ckpt", weights_only=True)
+    sd = ckpt["state_dict"]
+    assert int(sd["ema.n_averaged"]) == 3  # steps 1, 2, 3 (the first copies the weights)
+    trained = {k[len("model.head."):]: v for k, v in sd.items() if k.startswith("model.head.")}
+    averaged = {k[len("ema.module."):]: v for k, v in sd.items() if k.startswith("ema.module.")}
+    _, head, _ = read_checkpoint(res.head_path)
+    assert head.keys() == averaged.keys() and all(torch.equal(head[k], averaged[k]) for k in head)  # export = EMA
+    assert any(not torch.equal(trained[k], averaged[k]) for k in trained)  # lr 1e-2: the EMA lags the weights
+
+    res2 = train(_cfg(lmo_s2_root, out, 4, True, ema), resume=True, progress=False, encoder=encoder_model.encoder)
+    sd2 = torch.load(out / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    assert res2.global_step == 4 and int(sd2["ema.n_averaged"]) == 4  # the average was resumed, not restarted
+    # one EMA step: avg4 = 0.5 avg3 + 0.5 w4
+    w4 = {k[len("model.head."):]: v for k, v in sd2.items() if k.startswith("model.head.")}
+    k = next(iter(w4))
+    assert torch.allclose(sd2[f"ema.module.{k}"], 0.5 * averaged[k] + 0.5 * w4[k], atol=1e-6)
+
+
 def test_cli_reports_bad_config(tmp_path, capsys):
     from horyon.cli import main
 

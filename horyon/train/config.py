@@ -89,7 +89,8 @@ class CacheConfig:
 
 @dataclass
 class OptimConfig:
-    """Adam + cosine schedule from ``lr`` to ``lr_min`` over the whole run (per optimiser step)."""
+    """Adam + cosine schedule from ``lr`` to ``lr_min`` over the whole run (per optimiser step); optionally an
+    exponential moving average of the weights (``ema_decay``), which is what validation sees and export writes."""
 
     lr: float = 1e-4
     weight_decay: float = 5e-4
@@ -97,6 +98,8 @@ class OptimConfig:
     batch_size: int = 8
     max_epochs: int = 20
     max_steps: int = -1  # > 0 overrides max_epochs
+    ema_decay: float = 0.0  # > 0: ship (and validate) an exponential moving average of the head's weights
+    ema_start_step: int = 0  # first step averaged (the EMA starts as a copy of the weights there)
 
 
 @dataclass
@@ -177,6 +180,8 @@ class TrainConfig:
             raise HoryonInputError(f"{where}: augment.blur_sigma_px must be in [0, 10] px and augment.noise_std in [0, 0.5]")
         if self.optim.batch_size < 1 or self.cache.copies < 1:
             raise HoryonInputError(f"{where}: optim.batch_size and cache.copies must be >= 1")
+        if not 0.0 <= self.optim.ema_decay < 1.0 or self.optim.ema_start_step < 0:
+            raise HoryonInputError(f"{where}: optim.ema_decay must be in [0, 1) and optim.ema_start_step >= 0")
         if self.optim.max_steps <= 0 and self.optim.max_epochs <= 0:
             raise HoryonInputError(f"{where}: set optim.max_epochs or optim.max_steps > 0")
         if not 0.0 <= self.data.val_fraction < 1.0:

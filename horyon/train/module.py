@@ -49,12 +49,22 @@ class HoryonTrainModule(L.LightningModule):
         max_matches: int = 2000,
         seed: int = 0,
         encoder: torch.nn.Module | None = None,
+        ema_decay: float = 0.0,
+        ema_start_step: int = 0,
     ) -> None:
         super().__init__()
         self.save_hyperparameters(ignore=["encoder"])
         from horyon.model.horyon import HoryonModel
 
         self.model = HoryonModel(HoryonConfig.from_dict(model_config), encoder=encoder)
+        self.ema: torch.optim.swa_utils.AveragedModel | None = None
+        if ema_decay > 0:
+            # exponential moving average of the head's weights (and buffers), updated after each step from
+            # ema_start_step on; validation and the exported model use it. Saved in the checkpoint's state_dict.
+            from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+            self.ema = AveragedModel(self.model.head, multi_avg_fn=get_ema_multi_avg_fn(ema_decay), use_buffers=True)
+            self.ema.requires_grad_(False)
         self.loss_cfg = LossConfig.from_dict(loss_config)
         self.history: list[dict] = []  # validation curve: step → loss terms, precision, mIoU
         self._val: list[dict] = []
@@ -73,8 +83,23 @@ class HoryonTrainModule(L.LightningModule):
         images = torch.cat([batch["rgb_a"], batch["rgb_q"]])
         return self.model.encode(images, list(batch["prompt"]) * 2)
 
-    def _forward_pair(self, batch: dict):
-        out = self.model.decode(self._encoder_output(batch))
+    def averaging(self) -> bool:
+        """Whether the EMA holds weights yet (then it stands in for the head in validation and export)."""
+        return self.ema is not None and int(self.ema.n_averaged) > 0
+
+    def export_model(self):
+        """The model to ship: the trained head, or its EMA once averaging has started (shares the encoder)."""
+        if not self.averaging():
+            return self.model
+        from horyon.model.horyon import HoryonModel
+
+        model = HoryonModel(self.model.config, encoder=self.model.encoder)
+        model.head.load_state_dict(self.ema.module.state_dict())
+        return model
+
+    def _forward_pair(self, batch: dict, averaged: bool = False):
+        enc = self._encoder_output(batch)
+        out = self.ema.module(enc) if averaged and self.averaging() else self.model.decode(enc)
         B = batch["mask_a"].shape[0]
         from horyon.model.horyon import HoryonOutput
 
@@ -107,12 +132,19 @@ class HoryonTrainModule(L.LightningModule):
     def on_train_batch_start(self, batch: Any, batch_idx: int) -> None:
         self._t_step = time.perf_counter()
 
+    def optimizer_step(self, *args: Any, **kwargs: Any) -> None:
+        super().optimizer_step(*args, **kwargs)
+        # here, not in on_train_batch_end: callbacks (the checkpoint) run before the module's batch-end hook.
+        # global_step still counts the steps before this one, so this is step global_step + 1.
+        if self.ema is not None and self.global_step + 1 >= int(self.hparams.ema_start_step):
+            self.ema.update_parameters(self.model.head)
+
     def on_train_batch_end(self, outputs: Any, batch: Any, batch_idx: int) -> None:
         if self._t_step is not None:
             self._step_times.append(time.perf_counter() - self._t_step)
 
     def validation_step(self, batch: dict, batch_idx: int) -> None:
-        out_a, out_q = self._forward_pair(batch)
+        out_a, out_q = self._forward_pair(batch, averaged=True)
         g = torch.Generator().manual_seed(int(self.hparams.seed) + batch_idx)
         losses = self._losses(batch, out_a, out_q, g)
         B = batch["mask_a"].shape[0]

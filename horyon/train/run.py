@@ -193,7 +193,8 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, extra_c
 
     # total_steps is only known after preparing the pairs; the module is built with a placeholder first.
     module = HoryonTrainModule(model_cfg.to_dict(), loss_cfg.to_dict(), cfg.optim.lr, cfg.optim.weight_decay,
-                               cfg.optim.lr_min, 1, seed=cfg.seed, max_matches=loss_cfg.max_matches, encoder=encoder)
+                               cfg.optim.lr_min, 1, seed=cfg.seed, max_matches=loss_cfg.max_matches, encoder=encoder,
+                               ema_decay=cfg.optim.ema_decay, ema_start_step=cfg.optim.ema_start_step)
     prep = prepare(cfg, module.model, out, progress)
     steps_per_epoch = math.ceil(len(prep.train_set) / (cfg.optim.batch_size * _world_size(cfg)))
     total = cfg.optim.max_steps if cfg.optim.max_steps > 0 else cfg.optim.max_epochs * steps_per_epoch
@@ -229,9 +230,10 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, extra_c
 
 
 def export_head(module, out: Path, cfg: TrainConfig, step: int) -> Path:
-    """Write the head-only safetensors (with the model config and the training step in its metadata)."""
+    """Write the head-only safetensors (the EMA head when ``optim.ema_decay`` > 0; the model config and the
+    training step in its metadata)."""
     meta = {"global_step": str(step), "train_config": json.dumps(cfg.to_dict())}
-    return module.model.save(out / HEAD_FILE, overwrite=True, metadata=meta)
+    return module.export_model().save(out / HEAD_FILE, overwrite=True, metadata=meta)
 
 
 def write_history(out: Path, history: list[dict]) -> None:
