@@ -10,8 +10,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import torch
+
+if TYPE_CHECKING:
+    from horyon.train.config import AugmentConfig
 
 # RGB → YIQ (NTSC); hue rotation is a rotation of the (I, Q) chroma plane.
 _RGB2YIQ = torch.tensor([[0.299, 0.587, 0.114], [0.596, -0.274, -0.322], [0.211, -0.523, 0.312]], dtype=torch.float64)
@@ -116,6 +120,18 @@ def degrade(rgb: torch.Tensor, p: DegradeParams, generator: torch.Generator | No
         noise = torch.randn(out.shape, generator=generator, dtype=out.dtype) * p.noise_std
         out = out + noise.to(out.device)
     return out.clamp(0.0, 1.0)
+
+
+def photometric(rgb: torch.Tensor, augment: AugmentConfig, crop_px_per_src_px: float, generator: torch.Generator | None = None) -> torch.Tensor:
+    """Colour jitter, then camera degradation when ``augment.degrades``: (..., 3, H, W) in [0, 1] → same shape.
+
+    Draws, in order, the jitter factors, the degradation and its noise from ``generator``.
+    """
+    a = augment
+    out = colour_jitter(rgb, sample_jitter(a.brightness, a.contrast, a.saturation, a.hue, generator))
+    if a.degrades:
+        out = degrade(out, sample_degrade(a.blur_sigma_px, a.noise_std, crop_px_per_src_px, generator), generator)
+    return out
 
 
 def flip_intrinsics(K: torch.Tensor, h: int, w: int, horizontal: bool) -> torch.Tensor:

@@ -30,7 +30,7 @@ from safetensors.torch import save_file
 
 from horyon.errors import HoryonInputError
 from horyon.io.images import atomic_write_text
-from horyon.train.augment import colour_jitter, degrade, sample_degrade, sample_jitter
+from horyon.train.augment import photometric
 from horyon.train.config import AugmentConfig, CacheConfig
 from horyon.train.data import ViewGeometry, ViewLoader, view_key
 from horyon.train.progress import track
@@ -51,7 +51,7 @@ def cache_fingerprint(model_config: dict, crop_margin: float, cache: CacheConfig
         "dataset": dataset,
         "seed": int(seed),
     }
-    if augment.blur_sigma_px > 0 or augment.noise_std > 0:  # absent when off: older caches stay valid
+    if augment.degrades:  # absent when off: older caches stay valid
         fp["degrade"] = [augment.blur_sigma_px, augment.noise_std]
     return fp
 
@@ -207,11 +207,7 @@ def _encode_chunk(
                 images.append((key, copy, rgb))
                 continue
             g = torch.Generator().manual_seed(seed * 7919 + zlib.crc32(key.encode()) * 31 + copy)
-            p = sample_jitter(augment.brightness, augment.contrast, augment.saturation, augment.hue, g)
-            im = colour_jitter(rgb, p)
-            if augment.blur_sigma_px > 0 or augment.noise_std > 0:
-                im = degrade(im, sample_degrade(augment.blur_sigma_px, augment.noise_std, geo.crop_px_per_src_px, g), g)
-            images.append((key, copy, im))
+            images.append((key, copy, photometric(rgb, augment, geo.crop_px_per_src_px, g)))
     bs = max(1, int(cache.batch_size))
     for i in range(0, len(images), bs):
         part = images[i : i + bs]

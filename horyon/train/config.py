@@ -74,6 +74,11 @@ class AugmentConfig:
     blur_sigma_px: float = 0.0  # max σ of a Gaussian blur, source-image pixels (0 = off)
     noise_std: float = 0.0  # max std of additive Gaussian noise, intensity in [0, 1] (0 = off)
 
+    @property
+    def degrades(self) -> bool:
+        """Whether camera degradation is on."""
+        return self.blur_sigma_px > 0 or self.noise_std > 0
+
 
 @dataclass
 class CacheConfig:

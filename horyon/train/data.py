@@ -25,7 +25,7 @@ from horyon.data.pairs import PAIR_HEADER, Pair
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import SquareCrop, box_from_mask, square_crop_from_box
 from horyon.geometry.pose import invert_pose
-from horyon.train.augment import colour_jitter, degrade, flip_intrinsics, flip_maps, sample_degrade, sample_jitter
+from horyon.train.augment import flip_intrinsics, flip_maps, photometric
 from horyon.train.config import AugmentConfig, DataConfig
 
 # A training pair is a pair-list row (:class:`horyon.data.pairs.Pair`).
@@ -236,10 +236,7 @@ class PairDataset(torch.utils.data.Dataset):
         else:
             rgb = torch.from_numpy(np.ascontiguousarray(geo.rgb)).permute(2, 0, 1).float() / 255.0
             if self.augment is not None:
-                a = self.augment
-                rgb = colour_jitter(rgb, sample_jitter(a.brightness, a.contrast, a.saturation, a.hue, g))
-                if a.blur_sigma_px > 0 or a.noise_std > 0:
-                    rgb = degrade(rgb, sample_degrade(a.blur_sigma_px, a.noise_std, geo.crop_px_per_src_px, g), g)
+                rgb = photometric(rgb, self.augment, geo.crop_px_per_src_px, g)
             image = rgb
         idx = idx.long()
         for flip, horizontal in ((hflip, True), (vflip, False)):
