@@ -201,3 +201,18 @@ def test_sc2_immune_to_reduced_float32_matmul_precision() -> None:
         torch.set_float32_matmul_precision(previous)
     assert res.success, res.reason
     assert rotation_error_deg(res.transform, data.transform) < 0.5
+
+
+def test_seeds_are_the_local_maxima_of_the_top_candidates() -> None:
+    from horyon.registration.consistency import select_seeds
+
+    g = torch.Generator().manual_seed(3)
+    points = torch.rand(600, 3, generator=g) * 0.1
+    scores = torch.rand(600, generator=g)
+    radius, max_seeds = 0.01, 40
+    seeds = select_seeds(scores, points, radius, max_seeds)
+    # brute force: a top-(4·max_seeds) candidate that no point within the radius outscores, best first
+    cand = torch.topk(scores, 4 * max_seeds).indices
+    near = torch.cdist(points[cand], points) < radius
+    wanted = [int(c) for c, row in zip(cand, near) if bool((scores[row] <= scores[c]).all())][:max_seeds]
+    assert seeds.tolist() == wanted and len(wanted) > 1

@@ -110,8 +110,9 @@ def leading_eigenvector(matrix: torch.Tensor, iterations: int = 20, tol: float =
 def select_seeds(scores: torch.Tensor, points_a: torch.Tensor, radius_m: float, max_seeds: int, candidates_per_seed: int = 4) -> torch.Tensor:
     """Seeds: correspondences whose score is the maximum within ``radius_m`` of their A point.
 
-    Only the ``candidates_per_seed · max_seeds`` best-scored correspondences are examined
-    (a local-maximum test costs one row of A's distance matrix each).
+    Only the ``candidates_per_seed · max_seeds`` best-scored correspondences are examined, and
+    only against each other: a correspondence outside that top set scores no higher than any
+    candidate, so it can never suppress one (the same seeds as testing against all N, at m² cost).
 
     Args:
         scores: (N,) confidences (e.g. the leading eigenvector).
@@ -125,7 +126,8 @@ def select_seeds(scores: torch.Tensor, points_a: torch.Tensor, radius_m: float, 
     n = scores.shape[0]
     m = min(n, max(max_seeds * candidates_per_seed, max_seeds))
     cand = torch.topk(scores, m).indices
-    near = pairwise_distances(points_a, rows=cand) < radius_m  # (m, N)
-    neighbour_best = torch.where(near, scores[None, :], torch.zeros((), dtype=scores.dtype, device=scores.device)).amax(1)
-    is_max = scores[cand] >= neighbour_best
+    near = pairwise_distances(points_a[cand]) < radius_m  # (m, m)
+    s = scores[cand]
+    neighbour_best = torch.where(near, s[None, :], torch.zeros((), dtype=scores.dtype, device=scores.device)).amax(1)
+    is_max = s >= neighbour_best
     return cand[is_max][:max_seeds]
