@@ -87,7 +87,9 @@ def main() -> int:
             "(min visible fraction 0.5 in both views). BOP'19 AR (mean of VSD, MSSD, MSPD recalls), "
             "ADD(S)-0.1d and mIoU of the predicted masks over both views, all in percent; a failed pair "
             "scores 0 and is counted. Depth is rendered from the ground truth (see the dataset README). "
-            "Made by `benchmarks/lmo_table.sh` then `python benchmarks/results_table.py RUNS`.",
+            "Made by `benchmarks/lmo_table.sh` then `python benchmarks/results_table.py RUNS`. Every method runs "
+            "with the package defaults (Horyon-lite: the shipped checkpoint, matches in both directions, no cap, "
+            "1024 registration seeds; docs/MODEL_CARD.md, \"Inference settings\").",
             "",
             table,
             "",

@@ -51,6 +51,21 @@ def test_masks_threshold_and_cap() -> None:
     assert len(empty.idx_a) == 0
 
 
+def test_both_directions_adds_each_query_pixels_nearest_anchor_once() -> None:
+    fa, fq = _unit_map(8, 5, 7, 3), _unit_map(8, 6, 4, 4)
+    ones_a, ones_q = torch.ones(5, 7, dtype=torch.bool), torch.ones(6, 4, dtype=torch.bool)
+    forward = match_dense_features(fa, fq, ones_a, ones_q, mu_t=1.0, max_matches=None)
+    both = match_dense_features(fa, fq, ones_a, ones_q, mu_t=1.0, max_matches=None, both_directions=True)
+    sim = fa.flatten(1).T @ fq.flatten(1)  # (35, 24)
+    want = {(int(a), int(q)) for q, a in enumerate(sim.argmax(0))} | {(int(a), int(q)) for a, q in enumerate(sim.argmax(1))}
+    got = list(zip(both.idx_a.tolist(), both.idx_q.tolist()))
+    assert len(got) == len(set(got)) == len(want) and set(got) == want  # the union, a mutual pair once
+    assert both.mutual.sum() == forward.mutual.sum() and len(forward.idx_a) == 35
+    assert torch.allclose(both.distance, 0.5 * (1 - sim[both.idx_a, both.idx_q]), atol=1e-6)
+    key = both.distance + (~both.mutual).float()
+    assert torch.all(key[1:] >= key[:-1])
+
+
 def test_grid_and_mask_resampling_conventions() -> None:
     uv = grid_to_crop_uv(torch.tensor([0, 5, 6]), 3, 3, 192)  # stride 64 cells
     assert np.allclose(uv, [[32, 32], [160, 96], [32, 160]])

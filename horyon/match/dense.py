@@ -34,15 +34,18 @@ def match_dense_features(
     mask_a: torch.Tensor,
     mask_q: torch.Tensor,
     mu_t: float = 0.25,
-    max_matches: int = 2000,
+    max_matches: int | None = 2000,
     chunk: int = 4096,
+    both_directions: bool = False,
 ) -> DenseMatches:
-    """Nearest-neighbour matches from A's masked features to Q's masked features.
+    """Nearest-neighbour matches between A's and Q's masked features.
 
     features_* (D, h, w) unit-norm; mask_* (h, w) bool. Every masked anchor pixel takes its
-    nearest masked query pixel (cosine, matrix products in chunks of ``chunk`` rows); pairs with
-    d > ``mu_t`` are rejected. When more than ``max_matches`` remain, mutual nearest neighbours go
-    first and each group is ordered by distance: a mutual pair is far less often an outlier, and
+    nearest masked query pixel (cosine, matrix products in chunks of ``chunk`` rows); with
+    ``both_directions`` every masked query pixel also takes its nearest masked anchor pixel (the
+    same products give it; a mutual pair is listed once). Pairs with d = ½(1 − cos) > ``mu_t``
+    are rejected. When more than ``max_matches`` remain (None: no cap), mutual nearest neighbours
+    go first and each group is ordered by distance: a mutual pair is far less often an outlier, and
     the registration (spectral consistency) needs a clean inlier core more than it needs many
     one-sided pairs; the lowest distance breaks ties because it ranks the reliability of the rest.
     """
@@ -65,13 +68,20 @@ def match_dense_features(
         better = s > col_sim
         col_sim = torch.where(better, s, col_sim)
         col_a = torch.where(better, i + start, col_a)
-    distance = 0.5 * (1.0 - best_sim)
     mutual = col_a[best_q] == torch.arange(len(a), device=a.device)
+    src_a, src_q, sim = torch.arange(len(a), device=a.device), best_q, best_sim
+    if both_directions:
+        one_sided_q = best_q[col_a] != torch.arange(len(q), device=a.device)  # Q → A pairs not already listed
+        src_a = torch.cat([src_a, col_a[one_sided_q]])
+        src_q = torch.cat([src_q, torch.nonzero(one_sided_q).squeeze(1)])
+        sim = torch.cat([sim, col_sim[one_sided_q]])
+        mutual = torch.cat([mutual, torch.zeros(int(one_sided_q.sum()), dtype=torch.bool, device=a.device)])
+    distance = 0.5 * (1.0 - sim)
     keep = torch.nonzero(distance <= mu_t).squeeze(1)
     # rank: mutual first, then by distance (distance ∈ [0, 1], so +1 moves one-sided pairs behind)
     order = torch.argsort(distance[keep] + (~mutual[keep]).float(), stable=True)[:max_matches]
     keep = keep[order]
-    return DenseMatches(ia[keep], iq[best_q[keep]], distance[keep], mutual[keep])
+    return DenseMatches(ia[src_a[keep]], iq[src_q[keep]], distance[keep], mutual[keep])
 
 
 def grid_to_crop_uv(idx: torch.Tensor, h: int, w: int, size: int) -> np.ndarray:
@@ -96,8 +106,13 @@ class HoryonCorrespondences:
         checkpoint: a :meth:`HoryonModel.save` file; None = the packaged checkpoint.
         device: torch device for the model.
         mu_t: reject pairs with feature distance above this (paper: 0.25).
-        max_matches: C, the most matches returned (paper: 2000).
+        max_matches: C, the most matches returned; None = every pair within ``mu_t``.
         mask_threshold: predicted mask = sigmoid(logits) > this.
+        both_directions: also match each query pixel to its nearest anchor pixel.
+    The paper matches anchor → query only and keeps C = 2000 of a 192×192 map; ``max_matches=2000,
+    both_directions=False`` is that rule. Horyon-lite's 96×96 map holds about 4,000 masked pixels
+    per view at ~5–10 % inliers, and every cap lost pose accuracy on lmo-s2 while the union of both
+    directions gained (docs/MODEL_CARD.md, "Inference settings"), hence these defaults.
     Crops of any size are resized to the model's ``crop_size`` (expose it as the pipeline's
     crop size to avoid the resize). With a hint mask in the CropView (oracle masks) the features
     are filtered by it; the returned masks are always the model's predictions.
@@ -111,8 +126,9 @@ class HoryonCorrespondences:
         checkpoint: str | Path | None = None,
         device: str = "cpu",
         mu_t: float = 0.25,
-        max_matches: int = 2000,
+        max_matches: int | None = None,
         mask_threshold: float = 0.5,
+        both_directions: bool = True,
         model=None,
     ) -> None:
         from horyon.model import default_checkpoint_path, load_model
@@ -128,7 +144,9 @@ class HoryonCorrespondences:
             model = load_model(checkpoint, device=device)
         self.model = model.eval()
         self.device = torch.device(device)
-        self.mu_t, self.max_matches, self.mask_threshold = float(mu_t), int(max_matches), float(mask_threshold)
+        self.mu_t, self.mask_threshold = float(mu_t), float(mask_threshold)
+        self.max_matches = None if max_matches is None else int(max_matches)
+        self.both_directions = bool(both_directions)
         self.crop_size = int(model.config.crop_size)
 
     def _image_tensor(self, view: CropView) -> torch.Tensor:
@@ -150,7 +168,10 @@ class HoryonCorrespondences:
             torch.from_numpy(resample_mask_nearest(v.mask, h, w) if v.mask is not None else predicted[i]).to(self.device)
             for i, v in enumerate((anchor, query))
         ]
-        m = match_dense_features(out.features[0], out.features[1], filters[0], filters[1], self.mu_t, self.max_matches)
+        m = match_dense_features(
+            out.features[0], out.features[1], filters[0], filters[1], self.mu_t, self.max_matches,
+            both_directions=self.both_directions,
+        )
         size_a, size_q = anchor.rgb.shape[0], query.rgb.shape[0]
         return CropMatches(
             uv_anchor=grid_to_crop_uv(m.idx_a, h, w, size_a),

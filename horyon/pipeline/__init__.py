@@ -13,6 +13,7 @@ from horyon.pipeline.config import PipelineConfig
 from horyon.pipeline.pipeline import PosePipeline
 from horyon.pipeline.registry import (
     CORRESPONDENCES,
+    DEFAULT_METHOD,
     LOCALISERS,
     make_correspondences,
     register_correspondences,
@@ -97,7 +98,7 @@ def estimate_pose(
     anchor: RGBDFrame,
     query: RGBDFrame,
     prompt: str,
-    method: str = "xfeat",
+    method: str = DEFAULT_METHOD,
     anchor_box: tuple[float, float, float, float] | None = None,
     query_box: tuple[float, float, float, float] | None = None,
     anchor_mask: np.ndarray | None = None,

@@ -32,7 +32,7 @@ MASK_MODES = ("oracle", "predicted", "none")
 
 #: The correspondence method ``horyon demo``, ``horyon estimate`` and ``horyon evaluate`` run when none is
 #: named: the best offline method on lmo-s2 with oracle crop and mask (issue 8, docs/RESULTS.md).
-DEFAULT_METHOD = "xfeat"
+DEFAULT_METHOD = "horyon"
 
 
 def register_localiser(name: str, factory: Factory) -> None:

@@ -39,7 +39,11 @@ class SC2Options:
 
     Attributes:
         compatibility_m: length-consistency tolerance in metres (None: the inlier threshold).
-        max_seeds: most seeds (hypotheses) evaluated.
+        max_seeds: most seeds (hypotheses) evaluated. Dense matches (thousands, 5–10 % inliers)
+            need a hypothesis from nearly every local maximum: on lmo-s2 Horyon-lite gained
+            +2.1 AR from 32 to 512 seeds and +1.5 more from 128 to 1024 (with both matching
+            directions); XFeat† and SIFT† (about 100 matches) score the same at 32 and 1024
+            (docs/MODEL_CARD.md, "Inference settings").
         nms_radius_m: seed non-maximum-suppression radius in metres, measured on A
             (None: the inlier threshold).
         consensus_k1: consensus-set size after the global SC² ranking.
@@ -51,7 +55,7 @@ class SC2Options:
     """
 
     compatibility_m: float | None = None
-    max_seeds: int = 32
+    max_seeds: int = 1024
     nms_radius_m: float | None = None
     consensus_k1: int = 40
     consensus_k2: int = 20
