@@ -15,6 +15,10 @@ VARIANTS = {
     "sift": ("sift", {}),
     "xfeat": ("xfeat", {}),
     "xfeat-lighterglue": ("xfeat", {"matcher": "lighterglue"}),
+    "horyon": ("horyon", {}),  # the shipped checkpoint with the default matching and registration
+    # the paper's matching rule (anchor -> query, C = 2000) and the former 32 SC² seeds (docs/MODEL_CARD.md)
+    "horyon-paper-rule": ("horyon", {"max_matches": 2000, "both_directions": False,
+                                     "registration_options": {"max_seeds": 32}}),
 }
 
 
@@ -23,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pairs", type=Path, help="pair list CSV (horyon pairs); default: draw --n pairs with seed 0")
     p.add_argument("--n", type=int, default=40, help="pairs timed per method (default 40)")
     p.add_argument("--warmup", type=int, default=3, help="untimed pairs first (model loading, caches)")
-    p.add_argument("--methods", default="sift,xfeat,xfeat-lighterglue", help=f"comma list of {sorted(VARIANTS)}")
+    p.add_argument("--methods", default="sift,xfeat,xfeat-lighterglue,horyon", help=f"comma list of {sorted(VARIANTS)}")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: on a shared 2-core machine 2 threads oversubscribe)")
     p.add_argument("--crop-size", type=int, help="crop side in pixels (default: the method's)")
 
