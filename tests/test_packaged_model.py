@@ -17,7 +17,8 @@ def test_packaged_checkpoint_loads_without_a_path():
 
 
 def test_configs_lite_yaml_is_the_recipe_of_the_packaged_checkpoint():
-    """`horyon train --config configs/lite.yaml` reruns the shipped model's recipe (only output_dir differs).
+    """`horyon train --config configs/lite.yaml` reruns the shipped model's recipe (only where it writes differs:
+    output_dir, and cache.dir, which locates the encoder cache and does not change what is trained).
 
     The stored recipe is read through TrainConfig, so options added after the checkpoint was trained take
     their defaults, which must be the behaviour it was trained with (new options default to off).
@@ -30,5 +31,6 @@ def test_configs_lite_yaml_is_the_recipe_of_the_packaged_checkpoint():
 
     shipped = TrainConfig.from_dict(json.loads(read_checkpoint(default_checkpoint_path())[2]["train_config"])).to_dict()
     recipe = load_train_config(Path(__file__).parents[1] / "configs" / "lite.yaml").to_dict()
-    shipped.pop("output_dir"), recipe.pop("output_dir")
+    for cfg in (shipped, recipe):
+        cfg.pop("output_dir"), cfg["cache"].pop("dir")
     assert recipe == shipped
