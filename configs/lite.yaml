@@ -1,5 +1,5 @@
 # Horyon-lite, CPU recipe (issue 8): `horyon train --config configs/lite.yaml` trains the shipped checkpoint
-# (horyon/assets/horyon-lite.safetensors, docs/MODEL_CARD.md): 400 steps, about 25 min on a 2-core CPU.
+# (horyon/assets/horyon-lite.safetensors, docs/MODEL_CARD.md): 400 steps, about 27 min on a 2-core CPU.
 # Offline encoders (EfficientNet-Lite0 + MiniLM-L6 + XFeat's descriptor map as a stride-8 skip, all frozen);
 # only fusion + decoder + mask head train.
 # CPU choices (DESIGN.md "CPU budget"): crop 192 -> features 96x96 (the paper: 384 -> 192x192), encoder
