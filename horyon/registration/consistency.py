@@ -34,11 +34,11 @@ def _distances(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return torch.cdist(x, y, compute_mode="use_mm_for_euclid_dist")
 
 
-def pairwise_distances(points: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
-    """(N, 3) → (N, N) Euclidean distances, or (len(rows), N) for the given row indices."""
+def pairwise_distances(points: torch.Tensor) -> torch.Tensor:
+    """(N, 3) → (N, N) Euclidean distances."""
     p = _centred(points)
     with _full_precision_matmul():
-        return _distances(p if rows is None else p[rows], p)
+        return _distances(p, p)
 
 
 def length_compatibility(
