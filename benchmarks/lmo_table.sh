@@ -17,5 +17,9 @@ ev horyon_oracle_predicted --method horyon "${ck[@]}" --crop oracle --mask predi
 ev horyon_self_predicted --method horyon "${ck[@]}" --crop self --mask predicted
 for p in generic no_name misleading; do
   ev "horyon_oracle_predicted_$p" --method horyon "${ck[@]}" --crop oracle --mask predicted --prompt-type "$p"
+  ev "horyon_self_predicted_$p" --method horyon "${ck[@]}" --crop self --mask predicted --prompt-type "$p"
 done
+loc() { local name=$1; shift; [ -f "$RUNS/localise_$name.json" ] || $H bench localise --dataset "$DATA" --frames 20 --json "$RUNS/localise_$name.json" "$@"; }
+for p in standard generic no_name misleading; do loc "$p" --prompt-type "$p"; done
+loc absent --prompts benchmarks/lmo-absent-prompts.json
 python benchmarks/results_table.py "$RUNS" --out docs/RESULTS.md --readme README.md

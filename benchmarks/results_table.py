@@ -6,6 +6,7 @@ Usage:
 RUNS_DIR holds one OUTDIR per row, named as in ROWS below (`benchmarks/lmo_table.sh` makes them).
 Each row reads OUTDIR/results.json and OUTDIR/per_pair.csv; a missing OUTDIR is listed as not run.
 Seconds per pair are the median wall time of a pair in per_pair.csv (method + scoring).
+The localisation table reads the `horyon bench localise --json` reports RUNS_DIR/localise_*.json.
 """
 
 from __future__ import annotations
@@ -16,17 +17,26 @@ import json
 import statistics
 from pathlib import Path
 
+PROMPT_TYPES = ("standard", "generic", "no_name", "misleading")
+
+
+def _run_name(crop: str, ptype: str) -> str:
+    return f"horyon_{crop}_predicted" + ("" if ptype == "standard" else f"_{ptype}")
+
+
 # (OUTDIR name, method label, crop, mask, prompt type)
 ROWS = [
     ("sift_oracle_oracle", "SIFT†", "oracle", "oracle", "standard"),
     ("xfeat_oracle_oracle", "XFeat†", "oracle", "oracle", "standard"),
     ("horyon_oracle_oracle", "Horyon-lite", "oracle", "oracle", "standard"),
     ("horyon_oracle_predicted", "Horyon-lite", "oracle", "predicted", "standard"),
-    ("horyon_self_predicted", "Horyon-lite", "self", "predicted", "standard"),
+    *((_run_name("self", p), "Horyon-lite", "self", "predicted", p) for p in PROMPT_TYPES),
 ]
-ABLATION = [
-    (f"horyon_oracle_predicted_{p}" if p != "standard" else "horyon_oracle_predicted", p)
-    for p in ("standard", "generic", "no_name", "misleading")
+ABLATION = {crop: [(_run_name(crop, p), p) for p in PROMPT_TYPES] for crop in ("oracle", "self")}
+# (report file, label) of the localisation table
+LOCALISE = [
+    ("localise_standard.json", "standard"), ("localise_generic.json", "generic"), ("localise_no_name.json", "no_name"),
+    ("localise_misleading.json", "misleading"), ("localise_absent.json", "objects not in the scene"),
 ]
 BEGIN, END = "<!-- results-table:begin -->", "<!-- results-table:end -->"
 
@@ -48,27 +58,52 @@ def _f(x: float | None, nd: int = 1) -> str:
 
 def main_table(runs: Path) -> str:
     lines = [
-        "| Method | Crop | Mask | AR | AR_VSD | AR_MSSD | AR_MSPD | ADD(S)-0.1d | mIoU | failed | s / pair |",
-        "|---|---|---|---|---|---|---|---|---|---|---|",
+        "| Method | Crop | Mask | Prompt | AR | AR_VSD | AR_MSSD | AR_MSPD | ADD(S)-0.1d | mIoU | failed | s / pair |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for name, label, crop, mask, _ in ROWS:
+    for name, label, crop, mask, ptype in ROWS:
         r = _load(runs / name)
         if r is None:
-            lines.append(f"| {label} | {crop} | {mask} | not run | | | | | | | |")
+            lines.append(f"| {label} | {crop} | {mask} | {ptype} | not run | | | | | | | |")
             continue
         lines.append(
-            f"| {label} | {crop} | {mask} | {_f(r['AR'])} | {_f(r['AR_VSD'])} | {_f(r['AR_MSSD'])} | {_f(r['AR_MSPD'])} "
+            f"| {label} | {crop} | {mask} | {ptype} | {_f(r['AR'])} | {_f(r['AR_VSD'])} | {_f(r['AR_MSSD'])} | {_f(r['AR_MSPD'])} "
             f"| {_f(r['ADD'])} | {_f(r.get('mIoU'))} | {r['n_failed']}/{r['n_pairs']} | {_f(r['seconds_median'], 2)} |"
         )
     return "\n".join(lines)
 
 
-def ablation_table(runs: Path) -> str:
-    lines = ["| Prompt type | AR | ADD(S)-0.1d | mIoU |", "|---|---|---|---|"]
-    for name, ptype in ABLATION:
+def ablation_table(runs: Path, crop: str) -> str:
+    lines = ["| Prompt type | AR | ADD(S)-0.1d | mIoU | failed |", "|---|---|---|---|---|"]
+    for name, ptype in ABLATION[crop]:
         r = _load(runs / name)
-        cells = "not run | | " if r is None else f"{_f(r['AR'])} | {_f(r['ADD'])} | {_f(r.get('mIoU'))}"
+        cells = "not run | | | " if r is None else f"{_f(r['AR'])} | {_f(r['ADD'])} | {_f(r.get('mIoU'))} | {r['n_failed']}/{r['n_pairs']}"
         lines.append(f"| {ptype} | {cells} |")
+    return "\n".join(lines)
+
+
+def localise_table(runs: Path) -> str:
+    lines = ["| Prompts | instances | recall@0.5 | mean IoU | no box | box elsewhere | s / image |", "|---|---|---|---|---|---|---|"]
+    per_object: dict[str, dict[str, str]] = {}
+    names: dict[str, str] = {}  # from the first report: an absent-prompt table names other objects
+    for fname, label in LOCALISE:
+        path = runs / fname
+        if not path.is_file():
+            lines.append(f"| {label} | not run | | | | | |")
+            continue
+        rep = json.loads(path.read_text())
+        s = rep["summary"]
+        lines.append(f"| {label} | {s['instances']} | {s['recall']:.3f} | {s['mean_iou']:.3f} | {s['no_box']:.3f} "
+                     f"| {s['box_elsewhere']:.3f} | {s['median_s']:.3f} |")
+        for obj, o in rep["per_object"].items():
+            names.setdefault(obj, o["name"])
+            per_object.setdefault(obj, {})[label] = f"{o['recall']:.2f} / {o['no_box']:.2f}"
+    if per_object:
+        labels = [label for f, label in LOCALISE if (runs / f).is_file()]
+        lines += ["", "Per object, recall@0.5 / no-box share:", "", "| Object | " + " | ".join(labels) + " |",
+                  "|---|" + "---|" * len(labels)]
+        for obj, cells in per_object.items():
+            lines.append(f"| {obj}: {names[obj]} | " + " | ".join(cells.get(lb, "–") for lb in labels) + " |")
     return "\n".join(lines)
 
 
@@ -93,9 +128,28 @@ def main() -> int:
             "",
             table,
             "",
-            "## Prompt ablation (Horyon-lite, oracle crop, predicted mask)",
+            "## Prompt ablation (Horyon-lite, predicted mask)",
             "",
-            ablation_table(args.runs),
+            "Self crop: the offline localiser (docs/MODEL_CARD.md, \"The localiser\") finds the object from the prompt "
+            "in both whole images.",
+            "",
+            ablation_table(args.runs, "self"),
+            "",
+            "Oracle crop:",
+            "",
+            ablation_table(args.runs, "oracle"),
+            "",
+            "## Localisation (`horyon bench localise --frames 20`, one thread)",
+            "",
+            "Box recall@0.5 against the box of each instance's visible mask (visible fraction ≥ 0.5), the share of "
+            "instances with no box returned and with a box elsewhere (IoU < 0.5), median seconds per image. "
+            "\"Objects not in the scene\" asks for `benchmarks/lmo-absent-prompts.json` (no box is the right answer).",
+            "",
+            localise_table(args.runs),
+            "",
+            "The same localiser on unseen synthetic objects (`data/loc-val`, 402 instances): recall 0.460 with "
+            "standard prompts, 0.060 with misleading ones, no box for 0.759 of absent-object prompts "
+            "(docs/MODEL_CARD.md, \"The localiser\", with the commands).",
             "",
         ]
     )

@@ -69,7 +69,7 @@ def cli(files: dict[str, Path], *extra: str, anchor_depth: str = "depth", query_
 
 def test_estimate_pose_identity_on_identical_views():
     f = frame(texture())
-    est = horyon.estimate_pose(f, f, "noise", method="sift", crop_size_px=128)
+    est = horyon.estimate_pose(f, f, "noise", method="sift", crop="none", crop_size_px=128)
     assert est.success, est.reason
     np.testing.assert_allclose(est.transform, np.eye(4), atol=1e-6)
     assert est.n_inliers >= 20 and est.boxes == ((0.0, 0.0, W, H), (0.0, 0.0, W, H))
@@ -96,7 +96,7 @@ def test_estimate_pose_bad_inputs(kwargs, message):
 
 
 def test_estimate_pose_too_few_matches_is_a_failure_not_an_error():
-    est = horyon.estimate_pose(frame(np.zeros((H, W, 3), np.uint8)), frame(texture()), "x", method="sift")
+    est = horyon.estimate_pose(frame(np.zeros((H, W, 3), np.uint8)), frame(texture()), "x", method="sift", crop="none")
     assert not est.success and "too few matches" in est.reason
 
 
@@ -105,7 +105,7 @@ def test_estimate_pose_too_few_matches_is_a_failure_not_an_error():
 
 def test_cli_success_writes_result_and_refuses_to_overwrite(files, tmp_path, capsys):
     out = tmp_path / "result.json"
-    assert main(cli(files, "--out", str(out), "--crop-size", "128")) == 0
+    assert main(cli(files, "--out", str(out), "--crop", "none", "--crop-size", "128")) == 0
     res = json.loads(out.read_text())
     assert res["success"] and res["n_inliers"] > 0 and res["reason"] == ""
     np.testing.assert_allclose(np.array(res["T_a2q_m"]), np.eye(4), atol=1e-6)
@@ -113,10 +113,10 @@ def test_cli_success_writes_result_and_refuses_to_overwrite(files, tmp_path, cap
     assert set(res["timings_s"]) == {"localise", "crop", "correspond", "lift", "register"}
     assert len(res["matches"]["anchor_uv"]) == res["n_matches"] == len(res["matches"]["inlier"])
     before = out.read_bytes()
-    assert main(cli(files, "--out", str(out))) == 2
+    assert main(cli(files, "--out", str(out), "--crop", "none")) == 2
     assert "--overwrite" in capsys.readouterr().err
     assert out.read_bytes() == before
-    assert main(cli(files, "--out", str(out), "--overwrite")) == 0
+    assert main(cli(files, "--out", str(out), "--crop", "none", "--overwrite")) == 0
 
 
 @pytest.mark.parametrize(
@@ -145,10 +145,10 @@ def test_cli_bad_inputs_exit_2_with_a_clear_message(files, tmp_path, capsys, ext
 
 def test_cli_failures_exit_1_with_the_reason(files, tmp_path, capsys):
     out = tmp_path / "r.json"
-    assert main(cli(files, "--out", str(out), anchor_depth="zero_depth")) == 1
+    assert main(cli(files, "--out", str(out), "--crop", "none", anchor_depth="zero_depth")) == 1
     res = json.loads(out.read_text())
     assert not res["success"] and "no valid depth" in res["reason"]
-    assert main(cli(files, "--out", str(out), "--overwrite", query_rgb="black")) == 1
+    assert main(cli(files, "--out", str(out), "--crop", "none", "--overwrite", query_rgb="black")) == 1
     assert "too few matches" in json.loads(out.read_text())["reason"]
 
 
@@ -159,6 +159,44 @@ def test_cli_masks_set_crop_and_mask_modes(files, tmp_path):
     assert code == 0 and res["crop"] == "box" and res["mask"] == "oracle"
     uv = np.array(res["matches"]["anchor_uv"])
     assert (uv[:, 0] >= 30).all() and (uv[:, 0] < 100).all() and (uv[:, 1] >= 20).all() and (uv[:, 1] < 80).all()
+
+
+def test_default_crop_is_the_offline_localiser_unless_both_views_are_known():
+    from horyon.pipeline import ViewHint, default_crop
+
+    box, mask = (1, 2, 3, 4), np.ones((H, W), bool)
+    assert default_crop(ViewHint(), ViewHint()) == "self"
+    assert default_crop(ViewHint(box), ViewHint()) == "self" and default_crop(ViewHint(), ViewHint(mask=mask)) == "self"
+    assert default_crop(ViewHint(box), ViewHint(mask=mask)) == "box"
+
+
+def test_cli_without_boxes_localises_and_says_so(files, tmp_path, capsys, monkeypatch):
+    """No box: ``--crop self`` by default; a view with a mask keeps its mask's box (the half-known case)."""
+    import horyon.localise.self_localise as self_localise
+    from horyon.pipeline.stages import Localisation
+
+    seen = []
+
+    def fake_localise(self, rgb, prompt, image_name="view"):
+        seen.append(image_name)
+        return Localisation(None, 0.1, f"{image_name}: {prompt!r} not found (localiser confidence 0.10 < 0.50)")
+
+    def fake_init(self, **options):  # no model: the shipped localiser is not what this test is about
+        self.min_confidence, self.relative_threshold = 0.5, 0.5
+        self._fingerprint, self.cache = "fake", self_localise.DetectionCache(None)
+
+    monkeypatch.setattr(self_localise.SelfLocaliser, "localise", fake_localise)
+    monkeypatch.setattr(self_localise.SelfLocaliser, "__init__", fake_init)
+    out = tmp_path / "r.json"
+    assert main(cli(files, "--out", str(out))) == 1
+    err = capsys.readouterr().err
+    assert "offline localiser" in err and "not found" in err
+    res = json.loads(out.read_text())
+    assert res["crop"] == "self" and "not found" in res["reason"] and seen == ["anchor"]
+    seen.clear()
+    assert main(cli(files, "--out", str(out), "--overwrite", "--anchor-mask", str(files["mask"]), "--mask", "none")) == 1
+    assert "the anchor's box is kept" in capsys.readouterr().err
+    assert seen == ["query"]  # the anchor keeps its mask's box; only the query is localised
 
 
 # --- real data ------------------------------------------------------------------------------

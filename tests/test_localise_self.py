@@ -1,4 +1,4 @@
-"""Self-localisation: the Horyon model's coarse mask on the whole image → the crop's box."""
+"""Self-localisation: a text-conditioned heat map on the whole image → the crop's box, or "not found"."""
 
 from __future__ import annotations
 
@@ -11,7 +11,7 @@ import torch
 
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import full_crop
-from horyon.localise.self_localise import SelfLocaliser, largest_component, mask_box_to_full
+from horyon.localise.self_localise import SelfLocaliser, mask_box_to_full, peak_component
 from horyon.pipeline.api import ViewHint
 from horyon.pipeline.registry import make_localiser
 from horyon.scene import Intrinsics, RGBDFrame
@@ -48,7 +48,7 @@ def test_box_maps_back_to_full_image_pixels():
     # 640×480 → whole-image crop: side 640, x0 = 0, y0 = −80, 64 px crop, 32² mask: 1 mask px = 20 image px.
     model = MaskModel(logits_with((4, 10, 6, 5), (25, 25, 2, 2)))
     result = SelfLocaliser(model)(make_frame(), "red mug", ViewHint())
-    assert result.box_xywh == pytest.approx((80.0, 120.0, 120.0, 100.0))  # the larger component only
+    assert result.box_xywh == pytest.approx((80.0, 120.0, 120.0, 100.0))  # equal peaks: the larger component
     assert result.score == pytest.approx(float(torch.sigmoid(torch.tensor(4.0))))
     images, prompts = model.seen[0]
     assert images.shape == (1, 3, 64, 64) and prompts == ["red mug"]
@@ -67,31 +67,42 @@ def test_mask_box_to_full_matches_the_crop_maps():
     assert clipped == pytest.approx((0.0, 0.0, 300.0, 500.0))
 
 
-def test_largest_component_is_8_connected():
-    mask = np.zeros((10, 10), bool)
-    mask[1, 1] = mask[2, 2] = mask[3, 3] = True  # diagonal: one 8-connected component of 3
-    mask[7:9, 7] = True  # 2 pixels
-    (box, component) = largest_component(mask)
-    assert box == (1, 1, 3, 3) and int(component.sum()) == 3
-    assert largest_component(mask, min_area_px=4) is None
-    assert largest_component(np.zeros((4, 4), bool)) is None
+def test_peak_component_is_8_connected_around_the_peak():
+    prob = np.zeros((10, 10), np.float32)
+    prob[1, 1] = prob[2, 2] = 0.6
+    prob[3, 3] = 0.9  # diagonal: one 8-connected component of 3 around the peak
+    prob[6:9, 6:9] = 0.8  # larger, but not the peak
+    prob[0, 9] = 0.3  # below half the peak
+    box, component, peak = peak_component(prob)
+    assert box == (1, 1, 3, 3) and int(component.sum()) == 3 and peak == pytest.approx(0.9)
+    box, component, _ = peak_component(prob, relative_threshold=0.95)
+    assert box == (3, 3, 1, 1)
 
 
-def test_empty_or_padding_only_mask_gives_a_reason():
+def test_a_smaller_more_confident_blob_wins():
+    logits = logits_with((2, 2, 10, 10), value=1.0)
+    logits[20:23, 20:23] = 5.0
+    result = SelfLocaliser(MaskModel(logits))(make_frame(), "mug", ViewHint())
+    # cells 20..22 → crop px 40..46 → image px 400..460, y − 80
+    assert result.box_xywh == pytest.approx((400.0, 320.0, 60.0, 60.0))
+
+
+def test_low_confidence_or_padding_only_gives_a_reason():
     result = SelfLocaliser(MaskModel(logits_with()))(make_frame(name="anchor"), "red mug", ViewHint())
-    assert result.box_xywh is None and result.score == 0.0
-    assert "anchor" in result.reason and "empty" in result.reason
+    assert result.box_xywh is None and result.score < 0.5
+    assert "anchor" in result.reason and "not found" in result.reason
     # mask rows 0-3 are crop rows 0-7: all above the image (y0 = −80 px = 8 crop px)
     result = SelfLocaliser(MaskModel(logits_with((5, 0, 10, 4))))(make_frame(), "red mug", ViewHint())
     assert result.box_xywh is None and "padding" in result.reason
 
 
-def test_mask_threshold_option():
-    logits = logits_with((4, 4, 8, 8), value=0.5)  # sigmoid(0.5) ≈ 0.62
-    assert SelfLocaliser(MaskModel(logits))(make_frame(), "mug", ViewHint()).box_xywh is not None
-    assert SelfLocaliser(MaskModel(logits), mask_threshold=0.7)(make_frame(), "mug", ViewHint()).box_xywh is None
-    with pytest.raises(HoryonInputError):
-        SelfLocaliser(MaskModel(logits), mask_threshold=1.0)
+def test_min_confidence_option():
+    logits = logits_with((4, 4, 8, 8), value=0.5)  # sigmoid(0.5) ≈ 0.62, below the default 0.7
+    assert SelfLocaliser(MaskModel(logits))(make_frame(), "mug", ViewHint()).box_xywh is None
+    assert SelfLocaliser(MaskModel(logits), min_confidence=0.6)(make_frame(), "mug", ViewHint()).box_xywh is not None
+    for bad in ({"min_confidence": 1.0}, {"relative_threshold": 0.0}):
+        with pytest.raises(HoryonInputError):
+            SelfLocaliser(MaskModel(logits), **bad)
 
 
 def test_missing_checkpoint_is_an_input_error(tmp_path, monkeypatch):
@@ -101,10 +112,10 @@ def test_missing_checkpoint_is_an_input_error(tmp_path, monkeypatch):
         make_localiser("self", checkpoint=str(tmp_path / "missing.safetensors"), cache_dir=str(tmp_path))
     with pytest.raises(HoryonInputError, match="not both"):
         SelfLocaliser(MaskModel(logits_with()), checkpoint="a.safetensors")
-    import horyon.model
+    import horyon.localise.self_localise as self_localise
 
-    monkeypatch.setattr(horyon.model, "default_checkpoint_path", lambda: None)
-    with pytest.raises(HoryonInputError, match="--checkpoint"):
+    monkeypatch.setattr(self_localise, "default_localiser_path", lambda: None)
+    with pytest.raises(HoryonInputError, match="--localiser"):
         SelfLocaliser()
 
 
@@ -124,7 +135,7 @@ def test_boxes_are_cached_per_image_prompt_and_model(tmp_path):
     empty = MaskModel(logits_with())
     SelfLocaliser(empty, cache_dir=tmp_path)(frame, "red mug", ViewHint())
     cached_empty = SelfLocaliser(empty, cache_dir=tmp_path)(frame, "red mug", ViewHint())
-    assert cached_empty.box_xywh is None and "empty" in cached_empty.reason and len(empty.seen) == 1
+    assert cached_empty.box_xywh is None and "not found" in cached_empty.reason and len(empty.seen) == 1
 
 
 def small_lite_model():
@@ -145,20 +156,31 @@ def lite_frame() -> RGBDFrame:
     return frame
 
 
-def test_lite_model_end_to_end():
-    """A randomly initialised small ``lite`` model (real encoders) drives the localiser."""
+def tiny_localiser():
+    from horyon.model.localiser import LocaliserConfig, LocaliserModel
+
+    torch.manual_seed(0)
+    config = LocaliserConfig(image_size=64, fusion_dim=16, fusion_layers=1, fusion_heads=2, fusion_ffn_dim=16,
+                             decoder_channels=(8, 8), norm_groups=4)
+    return LocaliserModel(config).eval()
+
+
+def test_tiny_localiser_end_to_end(tmp_path):
+    """A randomly initialised tiny localiser (real encoders) drives the stage; its checkpoint reloads."""
     frame = lite_frame()
-    loc = SelfLocaliser(small_lite_model())
+    model = tiny_localiser()
+    loc = SelfLocaliser(model, min_confidence=0.01)
     prob, crop = loc.predict_mask(frame.rgb, "red mug")
-    assert prob.shape == (32, 32) and crop.size == 64 and np.all((prob >= 0) & (prob <= 1))
+    assert prob.shape == (16, 16) and crop.size == 64 and np.all((prob >= 0) & (prob <= 1))
     result = loc(frame, "red mug", ViewHint())
-    found = largest_component(prob > 0.5)
-    if found is None:
-        assert result.box_xywh is None and result.reason
-    else:
-        x, y, w, h = result.box_xywh
-        assert (x, y, w, h) == pytest.approx(mask_box_to_full(found[0], 32, crop, (160, 120)))
-        assert 0 <= x < x + w <= 160 and 0 <= y < y + h <= 120 and 0.5 < result.score <= 1.0
+    box_cells, _, peak = peak_component(prob)
+    assert result.score == pytest.approx(peak)
+    if result.box_xywh is not None:
+        assert result.box_xywh == pytest.approx(mask_box_to_full(box_cells, 16, crop, (160, 120)))
+    path = model.save(tmp_path / "loc.safetensors")
+    from_file = make_localiser("self", model=str(path), min_confidence=0.01)
+    assert from_file(frame, "red mug", ViewHint()) == result
+    assert make_localiser("self", model=path).model is from_file.model  # loaded once per process
 
 
 @pytest.mark.slow

@@ -34,3 +34,28 @@ def test_configs_lite_yaml_is_the_recipe_of_the_packaged_checkpoint():
     for cfg in (shipped, recipe):
         cfg.pop("output_dir"), cfg["cache"].pop("dir")
     assert recipe == shipped
+
+
+def test_packaged_localiser_loads_and_is_the_recipe_of_configs_localiser_yaml():
+    """`horyon train-localiser --config configs/localiser.yaml` reruns the shipped localiser's recipe
+    (only output_dir, where it writes, may differ); the file stays small (≤ 10 MB)."""
+    import json
+    from pathlib import Path
+
+    from horyon.localise.self_localise import default_localiser_path, load_localiser_model
+    from horyon.model.localiser import read_localiser_checkpoint
+    from horyon.train.localiser import LocaliserTrainConfig, load_localiser_config
+
+    path = default_localiser_path()
+    assert path is not None and path.stat().st_size <= 10 * 1024 * 1024
+    model = load_localiser_model(path)
+    S = model.config.image_size
+    with torch.no_grad():
+        logits = model(torch.rand(1, 3, S, S), ["yellow plastic duck"]).mask_logits
+    assert logits.shape == (1, 1, S // 4, S // 4)
+    meta = read_localiser_checkpoint(path)[2]
+    shipped = LocaliserTrainConfig.from_dict(json.loads(meta["recipe"])).to_dict()
+    recipe = load_localiser_config(Path(__file__).parents[1] / "configs" / "localiser.yaml").to_dict()
+    for cfg in (shipped, recipe):
+        cfg.pop("output_dir")
+    assert recipe == shipped and float(meta["train_wall_s"]) > 0

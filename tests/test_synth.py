@@ -136,3 +136,18 @@ def test_assignment_puts_every_object_in_two_scenes() -> None:
         assert all(len(set(s)) == len(s) == min(per, n_obj) for s in a)
         counts = np.bincount(np.concatenate(a), minlength=n_obj)
         assert (counts >= 2).all()
+
+
+def test_confusers_share_a_target_category_and_options_are_checked() -> None:
+    from horyon.synth import catalog
+    from horyon.synth.scene import sample_layout
+
+    rng = np.random.default_rng(0)
+    targets = [catalog.procedural_object(1, rng, "can"), catalog.procedural_object(2, rng, "ball")]
+    layout = sample_layout(targets, np.random.default_rng(1), SceneConfig(distractors=(6, 6), confusers=1.0))
+    assert len(layout.distractors) >= 4 and all(p.obj.name in ("can", "ball") for p in layout.distractors)
+    layout = sample_layout(targets, np.random.default_rng(1), SceneConfig(distractors=(0, 0)))
+    assert layout.distractors == []
+    for bad in (SceneConfig(distractors=(3, 2)), SceneConfig(confusers=1.5)):
+        with pytest.raises(HoryonInputError):
+            SynthConfig(scene=bad).validate()

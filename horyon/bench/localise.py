@@ -1,84 +1,113 @@
-"""``horyon bench localise``: box quality of ``--crop self`` / ``--crop gdino`` against the GT boxes.
+"""``horyon bench localise``: box quality and speed of ``--crop self`` / ``--crop gdino`` against the GT boxes.
 
-For every annotated instance (visible fraction ≥ ``--min-visib``) of up to ``--frames`` images, the
-localiser gets the full frame and the object's prompt; its box is compared with the box of the
-instance's ``mask_visib``. Prints mean box IoU, recall@0.5 (IoU ≥ 0.5), the share with no box, and
-seconds per instance. A missing box counts as IoU 0.
+For every annotated instance (visible fraction ≥ ``--min-visib``) of up to ``--frames`` images per
+scene, the localiser gets the full frame and the object's prompt (:mod:`horyon.localise.scoring`).
+Prints, overall and per object: recall@0.5 (box IoU ≥ 0.5), mean IoU, the share with no box
+returned and the share with a box elsewhere (IoU < 0.5), and the median seconds per image.
+``--prompts FILE`` replaces the dataset's prompt table (e.g. prompts of objects that are not in
+the scene: then "no box" is the right answer); ``--absent`` asks each instance for another object
+of the table that the image does not show. ``--json OUT`` writes the summary and every record.
 """
 
 from __future__ import annotations
 
 import argparse
-import time
+import json
 from pathlib import Path
 
-import numpy as np
+from horyon.localise.scoring import box_iou_xywh  # noqa: F401  (re-exported: the bench's IoU)
 
 NAME = "localise"
-HELP = "box IoU / recall@0.5 of the self or GroundingDINO localiser on a BOP dataset"
-DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "lmo-s2"
+HELP = "box recall@0.5 / no-box share / s per image of the self or GroundingDINO localiser on a BOP dataset"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dataset", type=Path, default=DEFAULT_DATASET, help="BOP dataset (default ../shared/data/lmo-s2)")
+    from horyon.data.prompts import PROMPT_TYPES
+
+    p.add_argument("--dataset", type=Path, required=True, help="BOP dataset folder")
     p.add_argument("--split", default="test")
     p.add_argument("--crop", choices=["self", "gdino"], default="self")
-    p.add_argument("--checkpoint", help="Horyon checkpoint for --crop self (default: the packaged one)")
+    p.add_argument("--localiser", help="localiser checkpoint for --crop self (default: the packaged one)")
     p.add_argument("--detector", help="GroundingDINO folder or hub id for --crop gdino")
-    p.add_argument("--prompt-type", default="standard", choices=["standard", "generic", "no_name", "misleading"])
-    p.add_argument("--frames", type=int, default=25, help="images used, evenly spaced over each scene")
+    p.add_argument("--prompt-type", default="standard", choices=list(PROMPT_TYPES))
+    p.add_argument("--prompts", type=Path, help="prompts.json (obj_id → prompt types) used instead of the dataset's")
+    p.add_argument("--absent", action="store_true", help="ask for an object of the table that the image does not show")
+    p.add_argument("--frames", type=int, default=25, help="images per scene, evenly spaced (default 25)")
     p.add_argument("--min-visib", type=float, default=0.5)
+    p.add_argument("--min-confidence", type=float, help="--crop self: peak probability below which nothing is found")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: the speed target is one thread)")
+    p.add_argument("--json", type=Path, help="write the summary, per-object figures and every record here")
 
 
-def box_iou_xywh(a: tuple, b: tuple) -> float:
-    """IoU of two (x, y, w, h) boxes in pixels."""
-    iw = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
-    ih = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
-    inter = iw * ih
-    union = a[2] * a[3] + b[2] * b[3] - inter
-    return float(inter / union) if union > 0 else 0.0
+def _prompt_table(args: argparse.Namespace, ds):
+    from horyon.data.prompts import Prompts
+
+    if args.prompts is not None:
+        try:
+            data = json.loads(args.prompts.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise_input(f"--prompts {args.prompts}: cannot read a JSON prompt table: {exc}")
+        return Prompts.from_dict(data, str(args.prompts))
+    table = getattr(ds, "prompt_table", None)
+    return table if table is not None else Prompts.from_dict(ds.prompts())
+
+
+def raise_input(message: str) -> None:
+    from horyon.errors import HoryonInputError
+
+    raise HoryonInputError(message)
+
+
+def _format(name: str, s: dict) -> str:
+    return (f"{name:<14} {s['instances']:>5}  recall@0.5 {s['recall']:.3f}  mean IoU {s['mean_iou']:.3f}  "
+            f"no box {s['no_box']:.3f}  box elsewhere {s['box_elsewhere']:.3f}  {s['median_s']:.3f} s")
 
 
 def run(args: argparse.Namespace) -> int:
+    import torch
+
     from horyon.data.bop import BopDataset
-    from horyon.data.pairs import visible_fraction
-    from horyon.geometry.crop import box_from_mask
-    from horyon.pipeline.api import ViewHint
+    from horyon.io.images import atomic_write_text
+    from horyon.localise.scoring import per_object, records_to_json, score_localiser, summarise
     from horyon.pipeline.registry import make_localiser
 
+    if args.threads > 0:
+        torch.set_num_threads(args.threads)
+    if args.json is not None and not args.json.parent.is_dir():
+        raise_input(f"--json {args.json}: folder {args.json.parent} does not exist")
     ds = BopDataset(args.dataset, split=args.split)
-    prompts = ds.prompt_table if getattr(ds, "prompt_table", None) is not None else None
-    if prompts is None:
-        from horyon.data.prompts import Prompts
-
-        prompts = Prompts.from_dict(ds.prompts())
-    options = {"checkpoint": args.checkpoint} if args.crop == "self" else {}
-    if args.crop == "gdino" and args.detector:
+    prompts = _prompt_table(args, ds)
+    options: dict = {}
+    if args.crop == "self":
+        if args.localiser:
+            options["model"] = args.localiser
+        if args.min_confidence is not None:
+            options["min_confidence"] = args.min_confidence
+    elif args.detector:
         options["detector"] = args.detector
     localiser = make_localiser(args.crop, **options)
-    ious, seconds = [], []
-    for scene in ds.scene_ids():
-        ims = ds.image_ids(scene)
-        step = max(1, len(ims) // max(1, args.frames))
-        for im in ims[::step][: args.frames]:
-            frame = ds.frame(scene, im)
-            for inst in ds.instances(scene, im):
-                if visible_fraction(ds, inst) < args.min_visib:
-                    continue
-                gt_box = box_from_mask(ds.mask(scene, im, inst.inst))
-                if gt_box is None:
-                    continue
-                t0 = time.perf_counter()
-                res = localiser(frame, prompts.prompt_for(inst.obj_id, args.prompt_type), ViewHint())
-                seconds.append(time.perf_counter() - t0)
-                ious.append(0.0 if res.box_xywh is None else box_iou_xywh(res.box_xywh, gt_box))
-    if not ious:
+    records = score_localiser(
+        localiser, ds, lambda obj: prompts.prompt_for(obj, args.prompt_type), frames=args.frames,
+        min_visib=args.min_visib, absent=args.absent,
+    )
+    if not records:
         print("no instances to score")
         return 1
-    iou = np.asarray(ious)
-    print(f"{args.crop} localiser on {args.dataset} ({args.split}): {len(iou)} instances, prompt {args.prompt_type}")
-    print(
-        f"mean box IoU {iou.mean():.3f}  recall@0.5 {(iou >= 0.5).mean():.3f}  no box {(iou == 0).mean():.3f}  "
-        f"median {np.median(seconds):.3f} s / instance"
-    )
+    overall, objects = summarise(records), per_object(records)
+    names = {o: (prompts.table.get(o, {}).get("name") or str(o)) for o in objects}
+    what = "absent-object prompts" if args.absent else f"prompts {args.prompts or args.prompt_type}"
+    print(f"{args.crop} localiser on {args.dataset} ({args.split}), {what}, {args.threads} thread(s)")
+    print(_format("all", overall))
+    for o, s in objects.items():
+        print(_format(f"{o}: {names[o]}"[:14], s))
+    if args.json is not None:
+        report = {
+            "dataset": str(args.dataset), "split": args.split, "crop": args.crop, "prompt_type": args.prompt_type,
+            "prompts": None if args.prompts is None else str(args.prompts), "absent": args.absent,
+            "frames": args.frames, "min_visib": args.min_visib, "threads": args.threads,
+            "summary": overall, "per_object": {str(o): {"name": names[o], **s} for o, s in objects.items()},
+            "records": records_to_json(records),
+        }
+        atomic_write_text(args.json, json.dumps(report, indent=1) + "\n")
+        print(f"wrote {args.json}")
     return 0

@@ -1,4 +1,10 @@
-"""``horyon bench pipeline``: median seconds per pair, per method and per stage, oracle crop + mask."""
+"""``horyon bench pipeline``: median seconds per pair, per method and per stage.
+
+``--crop oracle`` (default): oracle crop and mask. ``--crop self``: no box and no mask, the offline
+localiser finds the object from the dataset's standard prompt in both whole images, and the method's
+predicted masks filter the matches (no filter for methods that predict none): the default pipeline a
+user without boxes runs.
+"""
 
 from __future__ import annotations
 
@@ -9,8 +15,8 @@ import time
 from pathlib import Path
 
 NAME = "pipeline"
-HELP = "median seconds per anchor/query pair for each method and stage (oracle crop + mask)"
-TARGET_S = {"xfeat": 0.2}  # issue 4: XFeat† ≤ 0.2 s per pair on 2 cores
+HELP = "median seconds per anchor/query pair for each method and stage (oracle crop + mask, or --crop self)"
+TARGET_S = {("xfeat", "oracle"): 0.2, ("horyon", "self"): 1.0}  # seconds per pair
 VARIANTS = {
     "sift": ("sift", {}),
     "xfeat": ("xfeat", {}),
@@ -30,6 +36,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--methods", default="sift,xfeat,xfeat-lighterglue,horyon", help=f"comma list of {sorted(VARIANTS)}")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: on a shared 2-core machine 2 threads oversubscribe)")
     p.add_argument("--crop-size", type=int, help="crop side in pixels (default: the method's)")
+    p.add_argument("--crop", choices=["oracle", "self"], default="oracle",
+                   help="oracle crop + mask (default), or the offline localiser with predicted masks")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -41,6 +49,7 @@ def run(args: argparse.Namespace) -> int:
 
     from horyon.data.bop import BopDataset
     from horyon.data.pairs import make_pairs, read_pairs
+    from horyon.data.prompts import Prompts
     from horyon.errors import HoryonInputError
     from horyon.pipeline import ViewHint, build_method
     from horyon.pipeline.pipeline import STAGES
@@ -55,14 +64,17 @@ def run(args: argparse.Namespace) -> int:
     pairs = pairs[: args.n + args.warmup]
     # load every view first: reading PNGs is not part of the pipeline's time
     views = {}
+    oracle = args.crop == "oracle"
+    prompts = None if oracle else (getattr(ds, "prompt_table", None) or Prompts.from_dict(ds.prompts()))
     for p in track(pairs, description="loading views"):
         for s, im, k in ((p.scene_a, p.im_a, p.inst_a), (p.scene_q, p.im_q, p.inst_q)):
             if (s, im, k) not in views:
-                views[(s, im, k)] = (ds.frame(s, im), ViewHint(mask=ds.mask(s, im, k)))
+                views[(s, im, k)] = (ds.frame(s, im), ViewHint(mask=ds.mask(s, im, k)) if oracle else ViewHint())
     console = Console(width=200)
     load = os.getloadavg()[0]
     table = Table(
-        title=f"pipeline seconds per pair: median of {len(pairs) - args.warmup} pairs of {ds.name}, oracle crop + mask, "
+        title=f"pipeline seconds per pair: median of {len(pairs) - args.warmup} pairs of {ds.name}, "
+        f"{'oracle crop + mask' if oracle else 'self crop (offline localiser), predicted masks'}, "
         f"{args.threads} torch threads, {os.cpu_count()} CPUs, load average {load:.1f} at start"
     )
     for col in ("method", *STAGES, "total", "p90 total", "success", "target"):
@@ -71,13 +83,19 @@ def run(args: argparse.Namespace) -> int:
         name, opts = VARIANTS[label]
         if args.crop_size:
             opts = dict(opts, crop_size_px=args.crop_size)
-        method = build_method(name, crop="oracle", mask="oracle", **opts)
+        if oracle:
+            method = build_method(name, crop="oracle", mask="oracle", **opts)
+        else:
+            method = build_method(name, crop="self", mask="none", **opts)
+            if getattr(method.correspondences, "predicts_masks", False):
+                method = build_method(name, crop="self", mask="predicted", **opts)
         per_stage: dict[str, list[float]] = {s: [] for s in STAGES}
         totals, ok = [], 0
         for i, p in enumerate(track(pairs, description=label)):
             (fa, ha), (fq, hq) = views[(p.scene_a, p.im_a, p.inst_a)], views[(p.scene_q, p.im_q, p.inst_q)]
             t0 = time.perf_counter()
-            est = method.estimate(fa, fq, "object", ha, hq)
+            prompt = "object" if prompts is None else prompts.prompt_for(p.obj_id, "standard")
+            est = method.estimate(fa, fq, prompt, ha, hq)
             total = time.perf_counter() - t0
             if i < args.warmup:
                 continue
@@ -86,7 +104,7 @@ def run(args: argparse.Namespace) -> int:
             for s in STAGES:
                 per_stage[s].append(est.timings_s.get(s, 0.0))
         med = statistics.median(totals)
-        target = TARGET_S.get(label)
+        target = TARGET_S.get((label, args.crop))
         verdict = "" if target is None else f"≤{target:.2f} {'yes' if med <= target else 'NO'}"
         table.add_row(
             label, *(f"{statistics.median(per_stage[s]):.4f}" for s in STAGES),

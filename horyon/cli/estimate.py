@@ -37,9 +37,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     m.add_argument("--method", default=DEFAULT_METHOD, choices=available_methods(),
                    help=f"correspondence method (default {DEFAULT_METHOD})")
     m.add_argument("--matcher", choices=["mnn", "lighterglue"], help="xfeat's matcher (default mnn)")
-    m.add_argument("--checkpoint", type=Path, help="model checkpoint (method horyon; also --crop self)")
+    m.add_argument("--checkpoint", type=Path, help="model checkpoint (method horyon)")
+    m.add_argument("--localiser", type=Path, help="localiser checkpoint for --crop self (default: the packaged one)")
     m.add_argument("--detector", help="GroundingDINO folder or hub id (with --crop gdino)")
-    m.add_argument("--crop", choices=available_crops(), help="localiser; default: 'box' with a box/mask given, else 'none'")
+    m.add_argument("--crop", choices=available_crops(),
+                   help="localiser; default: 'box' with both boxes (or masks) given, else 'self' (the offline localiser)")
     m.add_argument("--mask", choices=["oracle", "predicted", "none"], help="mask filter; default: 'oracle' with masks given, else 'none'")
     m.add_argument("--crop-size", type=int, help="crop side in pixels (default: the method's)")
     m.add_argument("--device", default="cpu", help="torch device for learned methods (default cpu)")
@@ -182,22 +184,30 @@ def run(args: argparse.Namespace) -> int:
         options["matcher"] = args.matcher
     if args.checkpoint is not None and args.method == "horyon":
         options["checkpoint"] = args.checkpoint
-    elif args.checkpoint is not None and args.crop != "self":
-        raise HoryonInputError(f"--checkpoint is used by --method horyon or --crop self, not --method {args.method}")
+    elif args.checkpoint is not None:
+        raise HoryonInputError(f"--checkpoint is used by --method horyon, not --method {args.method}")
     if args.method == "horyon":
         options["device"] = args.device
     if args.crop_size is not None:
         options["crop_size_px"] = args.crop_size
-    given_box = any(v is not None for v in (*boxes.values(), *masks.values()))
-    crop = args.crop or ("box" if given_box else "none")
+    from horyon.pipeline import ViewHint, default_crop
+
+    crop = args.crop or default_crop(*(ViewHint(boxes[s], masks[s]) for s in ("anchor", "query")))
+    if args.crop is None and crop == "self":
+        known = [s for s in ("anchor", "query") if boxes[s] is not None or masks[s] is not None]
+        print(f"no box for the {' and '.join(s for s in ('anchor', 'query') if s not in known)}: localising "
+              f"{args.prompt!r} with the offline localiser (--crop self"
+              + (f"; the {known[0]}'s box is kept)" if known else ")"), file=sys.stderr)
     if args.detector is not None and crop != "gdino":
         raise HoryonInputError("--detector is used with --crop gdino")
+    if args.localiser is not None and crop != "self":
+        raise HoryonInputError("--localiser is used with --crop self")
     if crop == "gdino" and args.detector is not None:
         options["localiser_options"] = {"detector": args.detector, "device": args.device}
     elif crop == "self":
         options["localiser_options"] = {"device": args.device}
-        if args.checkpoint is not None:
-            options["localiser_options"]["model"] = str(args.checkpoint)
+        if args.localiser is not None:
+            options["localiser_options"]["model"] = str(args.localiser)
     mask = args.mask or ("oracle" if any(v is not None for v in masks.values()) else "none")
     try:
         estimate = estimate_pose(

@@ -33,6 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--prompts", help="prompts.json to use instead of DATASET/prompts.json")
     p.add_argument("--checkpoint", help="model checkpoint for the method")
     p.add_argument("--detector", help="GroundingDINO folder or hub id (with --crop gdino)")
+    p.add_argument("--localiser", help="localiser checkpoint (with --crop self; default: the packaged one)")
     p.add_argument("--out", required=True, help="output folder (resumed when rerun with the same config)")
     p.add_argument("--viz-pairs", type=int, default=0, metavar="N", help="save pictures of the first N pairs")
     p.add_argument("--shard", metavar="i/n", help="evaluate pairs i, i+n, i+2n, ... (0 <= i < n)")
@@ -69,6 +70,7 @@ def run(args: argparse.Namespace) -> int:
         prompts=Path(args.prompts) if args.prompts else None,
         checkpoint=args.checkpoint,
         detector=args.detector,
+        localiser=args.localiser,
         viz_pairs=args.viz_pairs,
         shard=parse_shard(args.shard) if args.shard else None,
         limit=args.limit,

@@ -28,6 +28,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--targets-per-scene", type=int, default=3, help="annotated objects per scene (default 3)")
     p.add_argument("--width", type=int, default=640, help="image width in px (default 640)")
     p.add_argument("--height", type=int, default=480, help="image height in px (default 480)")
+    p.add_argument("--distractors", type=int, nargs=2, default=[1, 4], metavar=("MIN", "MAX"),
+                   help="unannotated distractors per scene, drawn in [MIN, MAX] (default 1 4)")
+    p.add_argument("--confusers", type=float, default=0.0, metavar="P",
+                   help="share of distractors drawn from a target's category, so that only the prompt's colour, "
+                        "pattern or material tells them apart (default 0)")
     p.add_argument("--depth-noise", action="store_true", help="apply the sensor-like depth noise model")
     p.add_argument("--no-shadows", action="store_true", help="skip shadow rays (faster, flatter images)")
     p.add_argument("--split", default="train", help="split folder name (default train)")
@@ -43,7 +48,8 @@ def config_from_args(args: argparse.Namespace):
     from horyon.synth.scene import SceneConfig
     from horyon.synth.sources import parse_sources
 
-    scene = SceneConfig(width=args.width, height=args.height, depth_noise=args.depth_noise, shadows=not args.no_shadows)
+    scene = SceneConfig(width=args.width, height=args.height, depth_noise=args.depth_noise, shadows=not args.no_shadows,
+                        distractors=(int(args.distractors[0]), int(args.distractors[1])), confusers=float(args.confusers))
     return SynthConfig(
         scenes=args.scenes, views_per_scene=args.views_per_scene, seed=args.seed,
         objects=tuple(parse_sources(args.objects)), num_objects=args.num_objects,

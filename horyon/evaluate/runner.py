@@ -69,6 +69,7 @@ class EvalOptions:
     prompts: Path | None = None
     checkpoint: str | None = None
     detector: str | None = None
+    localiser: str | None = None  # localiser checkpoint for --crop self (None: the packaged one)
     viz_pairs: int = 0
     shard: tuple[int, int] | None = None
     limit: int | None = None
@@ -270,6 +271,8 @@ def _build_method(opts: EvalOptions, out: Path) -> Any:
         options["checkpoint"] = opts.checkpoint
     if opts.detector is not None and opts.crop != "gdino":
         raise HoryonInputError(f"--detector is only used with --crop gdino (got --crop {opts.crop})")
+    if opts.localiser is not None and opts.crop != "self":
+        raise HoryonInputError(f"--localiser is only used with --crop self (got --crop {opts.crop})")
     if opts.crop in ("gdino", "self"):
         options["localiser_options"] = _localiser_options(opts, out, dict(options.get("localiser_options", {})))
     try:
@@ -284,7 +287,7 @@ def _localiser_options(opts: EvalOptions, out: Path, given: dict) -> dict:
     from horyon.pipeline.registry import LOCALISERS, resolve
 
     params = inspect.signature(resolve(LOCALISERS[opts.crop], f"crop mode {opts.crop!r}")).parameters
-    wanted = {"cache_dir": str(out / "detections"), "detector": opts.detector, "model": opts.checkpoint}
+    wanted = {"cache_dir": str(out / "detections"), "detector": opts.detector, "model": opts.localiser}
     for key, value in wanted.items():
         if value is not None and key in params:
             given.setdefault(key, value)
@@ -419,6 +422,7 @@ def _make_config(opts: EvalOptions, dataset: PoseDataset, n_pairs_in_file: int, 
         "prompts_sha256": _sha256(prompts_path) if prompts_path.is_file() else None,
         "checkpoint": opts.checkpoint,
         "detector": opts.detector,
+        "localiser": opts.localiser,
         "score_settings": settings,
         "shard": None if opts.shard is None else f"{opts.shard[0]}/{opts.shard[1]}",
     }

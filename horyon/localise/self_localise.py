@@ -1,11 +1,19 @@
-"""``--crop self``: the Horyon model localises its own object, no external detector needed.
+"""``--crop self``: our own text-conditioned localiser finds the prompted object, no detector needed.
 
-The model runs on the whole image (the longer side resized to the model's crop size S, the
-shorter one zero-padded: :func:`~horyon.geometry.crop.full_crop`), predicts the prompt's coarse
-mask (sigmoid > ``mask_threshold``) at S/2 × S/2, and the bounding box of the mask's largest
-8-connected component, mapped back to full-image pixels, feeds the square crop; the pipeline
-then runs the model again on that crop (the paper's high-resolution idea). Works with any
-family, so with ``lite`` the whole open-vocabulary pipeline runs offline.
+Steps, per view:
+
+1. the whole image, longer side resized to the model's input size S and the rest zero-padded
+   (:func:`~horyon.geometry.crop.full_crop`), goes through the localiser
+   (:class:`~horyon.model.localiser.LocaliserModel`, shipped as ``horyon-localiser.safetensors``),
+   which returns a heat map of the prompt at S/4 × S/4;
+2. its peak probability is the confidence: below ``min_confidence`` the result is a failure,
+   "not found", never a random box;
+3. otherwise the 8-connected component around the peak of the cells above
+   ``relative_threshold`` × peak gives the box, mapped back to full-image pixels; the pipeline
+   then cuts the square crop there for its high-resolution pass.
+
+Any module with ``config.image_size`` (or ``config.crop_size``) and ``forward(images, prompts)
+-> .mask_logits (B, 1, M, M)`` can drive it, e.g. a Horyon head's own coarse mask.
 """
 
 from __future__ import annotations
@@ -26,29 +34,45 @@ from horyon.pipeline.api import ViewHint
 from horyon.pipeline.stages import Localisation
 from horyon.scene import RGBDFrame
 
-def load_horyon_model(checkpoint: str | Path, device: str | torch.device = "cpu") -> Any:
-    """The Horyon model of ``checkpoint``, loaded once per process (shared with the matching stage)."""
+PACKAGED_LOCALISER = Path(__file__).resolve().parents[1] / "assets" / "horyon-localiser.safetensors"
+_LOADED: dict[tuple[str, float, str], Any] = {}
+
+
+def default_localiser_path() -> Path | None:
+    """The localiser shipped with the package, or None when absent."""
+    return PACKAGED_LOCALISER if PACKAGED_LOCALISER.is_file() else None
+
+
+def load_localiser_model(checkpoint: str | Path, device: str | torch.device = "cpu") -> Any:
+    """The model of a localiser checkpoint (or of a Horyon head checkpoint, whose coarse mask then
+    localises), loaded once per process."""
     from horyon.model import load_model
+    from horyon.model.localiser import CHECKPOINT_FORMAT, LocaliserModel, checkpoint_format
 
     path = Path(checkpoint).expanduser()
     if not path.is_file():
-        raise HoryonInputError(f"--crop self needs a Horyon checkpoint file; not found: {checkpoint}")
-    return load_model(path, device=str(torch.device(device)))
+        raise HoryonInputError(f"--crop self needs a localiser checkpoint file; not found: {checkpoint}")
+    if checkpoint_format(path) != CHECKPOINT_FORMAT:
+        return load_model(path, device=str(torch.device(device)))
+    key = (str(path.resolve()), path.stat().st_mtime, str(torch.device(device)))
+    if key not in _LOADED:
+        _LOADED[key] = LocaliserModel.load(path, device=device)
+    return _LOADED[key]
 
 
-def largest_component(mask: np.ndarray, min_area_px: int = 1) -> tuple[tuple[int, int, int, int], np.ndarray] | None:
-    """((x, y, w, h) in mask pixels, component (H, W) bool) of the largest 8-connected component of ``mask``.
+def peak_component(prob: np.ndarray, relative_threshold: float = 0.5) -> tuple[tuple[int, int, int, int], np.ndarray, float]:
+    """((x, y, w, h) in heat-map cells, component (M, M) bool, peak) of the 8-connected component
+    around the peak of ``prob`` among the cells ≥ ``relative_threshold`` × peak.
 
-    None when no component has at least ``min_area_px`` pixels.
+    Several cells at the peak value: the component with the most cells wins.
     """
-    n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-    if n <= 1:
-        return None
-    best = int(np.argmax(stats[1:, cv2.CC_STAT_AREA])) + 1
-    if int(stats[best, cv2.CC_STAT_AREA]) < min_area_px:
-        return None
+    peak = float(prob.max())
+    _, labels, stats, _ = cv2.connectedComponentsWithStats((prob >= relative_threshold * peak).astype(np.uint8), connectivity=8)
+    at_peak = np.unique(labels[prob >= peak])
+    at_peak = at_peak[at_peak > 0]
+    best = int(at_peak[np.argmax(stats[at_peak, cv2.CC_STAT_AREA])])
     keys = (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT)
-    return tuple(int(stats[best, k]) for k in keys), labels == best
+    return tuple(int(stats[best, k]) for k in keys), labels == best, peak
 
 
 def mask_box_to_full(
@@ -85,14 +109,12 @@ def model_fingerprint(model: Any) -> str:
 
 
 class SelfLocaliser:
-    """Self-localisation with a Horyon model (``--crop self``).
+    """Self-localisation (``--crop self``), see the module doc.
 
-    ``model``: a ``HoryonModel`` (or any module with ``config.crop_size`` and
-    ``forward(images (B, 3, S, S) in [0, 1], prompts) -> .mask_logits (B, 1, M, M)``), or a
-    checkpoint path; ``checkpoint`` is a checkpoint path. Paths are loaded once per process
-    (:func:`load_horyon_model`); with neither, the packaged checkpoint is used.
-    ``min_area_px`` is in mask pixels. ``cache_dir`` keeps the boxes as JSON per (image,
-    prompt, thresholds, model weights).
+    ``model``: a localiser (or any module as in the module doc), or a checkpoint path (loaded once
+    per process); ``checkpoint`` is the same as a path. With neither, the packaged localiser.
+    ``min_confidence``: the peak probability below which the object counts as not found.
+    ``cache_dir`` keeps the boxes as JSON per (image, prompt, thresholds, model weights).
     """
 
     name = "self"
@@ -103,36 +125,32 @@ class SelfLocaliser:
         model: Any = None,
         checkpoint: str | Path | None = None,
         device: str | torch.device = "cpu",
-        mask_threshold: float = 0.5,
-        min_area_px: int = 1,
+        min_confidence: float = 0.7,
+        relative_threshold: float = 0.5,
         cache_dir: str | Path | None = None,
     ) -> None:
-        if not 0.0 < float(mask_threshold) < 1.0:
-            raise HoryonInputError(f"mask_threshold must be in (0, 1), got {mask_threshold}")
-        if int(min_area_px) < 1:
-            raise HoryonInputError(f"min_area_px must be >= 1, got {min_area_px}")
+        for name, value in (("min_confidence", min_confidence), ("relative_threshold", relative_threshold)):
+            if not 0.0 < float(value) < 1.0:
+                raise HoryonInputError(f"{name} must be in (0, 1), got {value}")
         if model is not None and checkpoint is not None:
             raise HoryonInputError("SelfLocaliser: give a model or a checkpoint, not both")
         source = model if model is not None else checkpoint
         if source is None:
-            from horyon.model import default_checkpoint_path
-
-            source = default_checkpoint_path()
+            source = default_localiser_path()
             if source is None:
-                raise HoryonInputError(
-                    "--crop self needs a Horyon checkpoint (--checkpoint PATH): none ships with this install yet"
-                )
-        self.model = load_horyon_model(source, device) if isinstance(source, (str, Path)) else source
-        self.crop_size = int(self.model.config.crop_size)
-        self.mask_threshold = float(mask_threshold)
-        self.min_area_px = int(min_area_px)
+                raise HoryonInputError("--crop self needs a localiser checkpoint (--localiser PATH): this install has none")
+        self.model = load_localiser_model(source, device) if isinstance(source, (str, Path)) else source
+        config = self.model.config
+        self.input_size = int(getattr(config, "image_size", None) or config.crop_size)
+        self.min_confidence = float(min_confidence)
+        self.relative_threshold = float(relative_threshold)
         self.cache = DetectionCache(cache_dir)
         self._fingerprint = model_fingerprint(self.model)
 
     def cache_key(self, rgb: np.ndarray, prompt: str) -> str:
-        fields = [image_digest(rgb), " ".join(prompt.split()), f"{self.mask_threshold:.6g}", str(self.min_area_px)]
+        fields = [image_digest(rgb), " ".join(prompt.split()), f"{self.min_confidence:.6g}", f"{self.relative_threshold:.6g}"]
         fields.append(self._fingerprint)
-        return hashlib.sha1("\n".join(["self", *fields]).encode()).hexdigest()[:24]
+        return hashlib.sha1("\n".join(["self-v2", *fields]).encode()).hexdigest()[:24]
 
     def _device(self) -> torch.device:
         try:
@@ -140,13 +158,16 @@ class SelfLocaliser:
         except (AttributeError, StopIteration):
             return torch.device("cpu")
 
+    def _image(self, rgb: np.ndarray) -> tuple[torch.Tensor, SquareCrop]:
+        H, W = rgb.shape[:2]
+        crop = full_crop((W, H), self.input_size)
+        image = torch.from_numpy(np.ascontiguousarray(crop.apply(rgb, "area")))
+        return image.permute(2, 0, 1)[None].float().div(255.0).to(self._device()), crop
+
     @torch.no_grad()
     def predict_mask(self, rgb: np.ndarray, prompt: str) -> tuple[np.ndarray, SquareCrop]:
-        """Mask probabilities (M, M) float32 over the whole-image crop, and that crop."""
-        H, W = rgb.shape[:2]
-        crop = full_crop((W, H), self.crop_size)
-        image = torch.from_numpy(np.ascontiguousarray(crop.apply(rgb, "linear")))
-        image = image.permute(2, 0, 1)[None].float().div(255.0).to(self._device())
+        """Heat-map probabilities (M, M) float32 over the whole-image crop, and that crop."""
+        image, crop = self._image(rgb)
         if hasattr(self.model, "eval"):
             self.model.eval()
         logits = self.model(image, [prompt]).mask_logits
@@ -155,26 +176,23 @@ class SelfLocaliser:
         return torch.sigmoid(logits[0, 0].float()).cpu().numpy(), crop
 
     def localise(self, rgb: np.ndarray, prompt: str, image_name: str = "view") -> Localisation:
-        """The box of the largest component of the coarse mask, in full-image pixels (see the module doc)."""
+        """The box around the heat map's peak, in full-image pixels, or "not found" (see the module doc)."""
         prob, crop = self.predict_mask(rgb, prompt)
-        mask = prob > self.mask_threshold
-        found = largest_component(mask, self.min_area_px)
-        if found is None:
+        box_cells, component, peak = peak_component(prob, self.relative_threshold)
+        if peak < self.min_confidence:
             return Localisation(
-                None,
-                score=0.0,
-                reason=(
-                    f"{image_name}: the model's coarse mask for {prompt!r} is empty "
-                    f"(no component of >= {self.min_area_px} px with probability > {self.mask_threshold})"
-                ),
+                None, score=peak,
+                reason=f"{image_name}: {prompt!r} not found (localiser confidence {peak:.2f} < {self.min_confidence:.2f})",
             )
-        box_mask, component = found
-        box = mask_box_to_full(box_mask, prob.shape[0], crop, (rgb.shape[1], rgb.shape[0]))
+        box = mask_box_to_full(box_cells, prob.shape[0], crop, (rgb.shape[1], rgb.shape[0]))
         if box is None:
-            return Localisation(None, score=0.0, reason=f"{image_name}: the coarse mask lies only in the padding")
-        return Localisation(box, score=float(prob[component].mean()))
+            return Localisation(None, score=0.0, reason=f"{image_name}: the heat map's peak lies only in the padding")
+        return Localisation(box, score=peak)
 
     def __call__(self, frame: RGBDFrame, prompt: str, hint: ViewHint) -> Localisation:
+        """The view's own box when the caller gives one (a user's click), else :meth:`localise` (cached)."""
+        if hint.box_xywh is not None:
+            return Localisation(tuple(float(v) for v in hint.box_xywh), score=1.0)
         key = self.cache_key(frame.rgb, prompt)
         cached = self.cache.get(key)
         if cached is not None:
@@ -194,8 +212,8 @@ class SelfLocaliser:
             image_sha1=image_digest(frame.rgb),
             image_wh=[frame.width, frame.height],
             prompt=prompt,
-            mask_threshold=self.mask_threshold,
-            min_area_px=self.min_area_px,
+            min_confidence=self.min_confidence,
+            relative_threshold=self.relative_threshold,
             model=self._fingerprint,
         )
         return Localisation(dets[0].box_xywh, dets[0].score) if dets else result

@@ -92,17 +92,8 @@ class HoryonModel(nn.Module):
         Refuses to replace an existing file unless ``overwrite``. ``metadata`` adds string entries
         (e.g. training step).
         """
-        from safetensors.torch import save
-
-        path = Path(path)
-        if path.exists() and not overwrite:
-            raise HoryonInputError(f"checkpoint {path} exists; pass overwrite=True to replace it")
         meta = {"format": CHECKPOINT_FORMAT, "horyon_config": json.dumps(self.config.to_dict())}
-        meta.update({str(k): str(v) for k, v in (metadata or {}).items()})
-        state = {k: v.detach().contiguous().cpu() for k, v in self.head.state_dict().items()}
-        path.parent.mkdir(parents=True, exist_ok=True)
-        atomic_write_bytes(path, save(state, metadata=meta))
-        return path
+        return write_head(path, self.head, {**meta, **(metadata or {})}, overwrite)
 
     @classmethod
     def load(cls, path: str | Path, device: str | torch.device = "cpu", encoder: nn.Module | None = None) -> "HoryonModel":
@@ -117,6 +108,20 @@ class HoryonModel(nn.Module):
         except RuntimeError as exc:
             raise HoryonInputError(f"checkpoint {path} does not match its config: {exc}") from exc
         return model.to(device).eval()
+
+
+def write_head(path: str | Path, head: nn.Module, metadata: dict, overwrite: bool = False) -> Path:
+    """A module's weights as safetensors with string ``metadata``; atomic, refuses to replace a file
+    unless ``overwrite``."""
+    from safetensors.torch import save
+
+    path = Path(path)
+    if path.exists() and not overwrite:
+        raise HoryonInputError(f"checkpoint {path} exists; pass overwrite=True to replace it")
+    state = {k: v.detach().contiguous().cpu() for k, v in head.state_dict().items()}
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write_bytes(path, save(state, metadata={str(k): str(v) for k, v in metadata.items()}))
+    return path
 
 
 def read_checkpoint(path: str | Path) -> tuple[HoryonConfig, dict[str, torch.Tensor], dict[str, str]]:

@@ -8,6 +8,7 @@ from typing import Any
 import numpy as np
 
 from horyon.errors import HoryonInputError
+from horyon.geometry.crop import box_from_mask
 from horyon.pipeline.api import PoseEstimate, PoseMethod, ViewHint
 from horyon.pipeline.config import PipelineConfig
 from horyon.pipeline.pipeline import PosePipeline
@@ -30,6 +31,7 @@ __all__ = [
     "available_crops",
     "available_methods",
     "build_method",
+    "default_crop",
     "estimate_pose",
     "register_correspondences",
     "register_localiser",
@@ -94,6 +96,12 @@ def _check_mask(mask: Any, frame: RGBDFrame, what: str) -> np.ndarray:
     return m
 
 
+def default_crop(anchor_hint: ViewHint, query_hint: ViewHint) -> str:
+    """``"box"`` when both views have a box or a mask, else ``"self"`` (the offline localiser)."""
+    known = [h.box_xywh is not None or h.mask is not None for h in (anchor_hint, query_hint)]
+    return "box" if all(known) else "self"
+
+
 def estimate_pose(
     anchor: RGBDFrame,
     query: RGBDFrame,
@@ -109,9 +117,11 @@ def estimate_pose(
 ) -> PoseEstimate:
     """Estimate T_A→Q (4×4 float64, metres) of the prompted object between two RGB-D frames.
 
-    Boxes are full-image ``(x, y, w, h)`` pixels, masks (H, W) bool. Defaults: with boxes or masks given
-    the crop is ``"box"`` (a mask's tight box when no box is given) and, with masks given, the matches are
-    filtered by them (``mask="oracle"``); without either the whole image is used with no mask filter.
+    Boxes are full-image ``(x, y, w, h)`` pixels, masks (H, W) bool. Defaults (:func:`default_crop`): with a
+    box or mask for both views the crop is ``"box"`` (a mask's tight box when no box is given); otherwise
+    ``"self"``: the offline localiser finds the prompted object from the text in each view without one (a
+    view with a box or mask keeps it). With masks given the matches are filtered by
+    them (``mask="oracle"``), else there is no mask filter.
     ``**options`` go to :func:`build_method`. Failures (too few matches, no depth, ...) return
     ``success=False`` with the reason; bad input raises :class:`~horyon.errors.HoryonInputError`.
     """
@@ -127,9 +137,12 @@ def estimate_pose(
                 mask=None if m is None else _check_mask(m, frame, f"{side}_mask"),
             )
         )
-    given_box = any(h.box_xywh is not None or h.mask is not None for h in hints)
     given_mask = any(h.mask is not None for h in hints)
-    crop = crop or ("box" if given_box else "none")
+    crop = crop or default_crop(*hints)
+    if crop == "self":  # a view with a mask keeps its mask's box; the localiser finds the others
+        for h in hints:
+            if h.box_xywh is None and h.mask is not None:
+                h.box_xywh = tuple(float(v) for v in box_from_mask(h.mask))
     mask = mask or ("oracle" if given_mask else "none")
     pipeline = build_method(method, crop=crop, mask=mask, **options)
     return pipeline.estimate(anchor, query, prompt, hints[0], hints[1])

@@ -17,7 +17,7 @@ from horyon.geometry.crop import SquareCrop, square_crop_from_box
 from horyon.pipeline.api import PoseEstimate, ViewHint
 from horyon.pipeline.config import PipelineConfig
 from horyon.pipeline.lift import crop_mask_to_full, crop_uv_to_full_pixels, in_mask, lift_pixel_matches
-from horyon.pipeline.registry import MASK_MODES, make_correspondences, make_localiser
+from horyon.pipeline.registry import LOCALISERS, MASK_MODES, make_correspondences, make_localiser
 from horyon.pipeline.stages import CropView, Localisation
 from horyon.scene import RGBDFrame
 
@@ -46,7 +46,9 @@ class PosePipeline:
         if config.mask not in MASK_MODES:
             raise HoryonInputError(f"unknown mask mode {config.mask!r}; expected one of {list(MASK_MODES)}")
         self.config = config
-        self.localiser = localiser or make_localiser(config.crop, **config.localiser_options)
+        if localiser is None and config.crop not in LOCALISERS:
+            raise HoryonInputError(f"unknown crop mode {config.crop!r}; expected one of {sorted(LOCALISERS)}")
+        self._localiser = localiser  # built on first use: bad hints are refused before a model loads
         self.correspondences = correspondences or make_correspondences(
             config.correspondences, **config.correspondence_options
         )
@@ -56,6 +58,12 @@ class PosePipeline:
                 "(use --mask oracle with given masks, or --mask none)"
             )
         self.name = config.correspondences
+
+    @property
+    def localiser(self) -> Any:
+        if self._localiser is None:
+            self._localiser = make_localiser(self.config.crop, **self.config.localiser_options)
+        return self._localiser
 
     # -- stages ---------------------------------------------------------------------------------
     def _crop(self, frame: RGBDFrame, loc: Localisation, hint: ViewHint) -> CropView:

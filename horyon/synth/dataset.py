@@ -55,6 +55,11 @@ class SynthConfig:
             raise HoryonInputError(f"--targets-per-scene must be ≥ 1, got {self.targets_per_scene}")
         if self.scene.width < 16 or self.scene.height < 16:
             raise HoryonInputError(f"--width/--height must be ≥ 16 px, got {self.scene.width}x{self.scene.height}")
+        d0, d1 = self.scene.distractors
+        if not 0 <= d0 <= d1:
+            raise HoryonInputError(f"--distractors MIN MAX needs 0 ≤ MIN ≤ MAX, got {d0} {d1}")
+        if not 0.0 <= self.scene.confusers <= 1.0:
+            raise HoryonInputError(f"--confusers must be in [0, 1], got {self.scene.confusers}")
         if not self.split or "/" in self.split:
             raise HoryonInputError(f"--split must be a folder name, got {self.split!r}")
 

@@ -29,6 +29,7 @@ class SceneConfig:
     distance_mm: tuple[float, float] = (300.0, 1500.0)
     elevation_deg: tuple[float, float] = (15.0, 80.0)
     distractors: tuple[int, int] = (1, 4)
+    confusers: float = 0.0  # share of distractors that are a target's category (same shape word, other colours)
     spread_mm: float = 220.0  # objects stand within this radius of the scene centre
     shadows: bool = True
     depth_noise: bool = False
@@ -100,10 +101,22 @@ def _footprint_mm(obj: SynthObject) -> float:
     return 0.5 * float(np.linalg.norm(obj.mesh.vertices[:, :2], axis=1).max() * 2)
 
 
+def _distractor_category(targets: list[SynthObject], rng: np.random.Generator, confusers: float) -> str | None:
+    """A target's procedural category with probability ``confusers`` (only the prompt's colour, pattern or
+    material then tells the two apart), else None (a random category)."""
+    if confusers <= 0.0:  # no draw: datasets made without confusers keep their random streams
+        return None
+    names = [t.name for t in targets if t.name in catalog.CATEGORIES]
+    if not names or rng.random() >= confusers:
+        return None
+    return str(names[int(rng.integers(len(names)))])
+
+
 def sample_layout(targets: list[SynthObject], rng: np.random.Generator, cfg: SceneConfig) -> SceneLayout:
     """Place the targets and a few random distractors without overlap; draw support, background and light."""
     n_distract = int(rng.integers(cfg.distractors[0], cfg.distractors[1] + 1))
-    distractors = [catalog.procedural_object(0, rng) for _ in range(n_distract)]
+    distractors = [catalog.procedural_object(0, rng, _distractor_category(targets, rng, cfg.confusers))
+                   for _ in range(n_distract)]
     placed: list[Placed] = []
     circles: list[tuple[np.ndarray, float]] = []
     for k, obj in enumerate(targets + distractors):

@@ -289,8 +289,9 @@ def merge(base: dict, extra: dict) -> dict:
     return out
 
 
-def load_train_config(path: str | Path | None, overrides: list[str] | None = None) -> TrainConfig:
-    """Read a YAML recipe (or start from defaults when ``path`` is None) and apply ``key=value`` overrides."""
+def read_recipe(path: str | Path | None, overrides: list[str] | None = None) -> tuple[dict, str]:
+    """(mapping, name for messages) of a YAML recipe (empty when ``path`` is None) with ``key=value``
+    overrides applied."""
     data: dict = {}
     where = "config"
     if path is not None:
@@ -304,5 +305,9 @@ def load_train_config(path: str | Path | None, overrides: list[str] | None = Non
             raise HoryonInputError(f"{path}: not valid YAML: {exc}") from exc
         if not isinstance(data, dict):
             raise HoryonInputError(f"{path}: expected a mapping of sections at the top level")
-    data = merge(data, parse_overrides(overrides or []))
-    return TrainConfig.from_dict(data, where)
+    return merge(data, parse_overrides(overrides or [])), where
+
+
+def load_train_config(path: str | Path | None, overrides: list[str] | None = None) -> TrainConfig:
+    """Read a YAML recipe (or start from defaults when ``path`` is None) and apply ``key=value`` overrides."""
+    return TrainConfig.from_dict(*read_recipe(path, overrides))

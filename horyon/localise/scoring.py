@@ -1,0 +1,120 @@
+"""Box quality of a localiser on a BOP dataset: one record per (instance, prompt), and their summary.
+
+For every annotated instance with visible fraction ≥ ``min_visib`` of up to ``frames`` images per
+scene (evenly spaced), the localiser gets the full frame and a prompt; its box is compared with
+the box of the instance's ``mask_visib``. A record says whether a box came back, its IoU (0 when
+none) and the seconds it took. With ``absent=True`` the prompt is one of an object that is not
+in the image (from the same prompt table), and the right answer is no box.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from horyon.geometry.crop import box_from_mask
+
+
+@dataclass
+class LocalisationRecord:
+    scene_id: int
+    im_id: int
+    obj_id: int
+    prompt: str
+    iou: float  # 0 when no box came back
+    returned: bool  # a box came back
+    score: float
+    seconds: float
+
+
+def box_iou_xywh(a: tuple, b: tuple) -> float:
+    """IoU of two (x, y, w, h) boxes in pixels."""
+    iw = max(0.0, min(a[0] + a[2], b[0] + b[2]) - max(a[0], b[0]))
+    ih = max(0.0, min(a[1] + a[3], b[1] + b[3]) - max(a[1], b[1]))
+    inter = iw * ih
+    union = a[2] * a[3] + b[2] * b[3] - inter
+    return float(inter / union) if union > 0 else 0.0
+
+
+def evenly_spaced(ids: list[int], frames: int | None) -> list[int]:
+    """At most ``frames`` of ``ids``, evenly spaced (all when None)."""
+    if frames is None or frames >= len(ids):
+        return list(ids)
+    step = max(1, len(ids) // max(1, frames))
+    return list(ids[::step][:frames])
+
+
+def score_localiser(
+    localiser: Callable, ds: Any, prompt_for: Callable[[int], str], frames: int | None = None,
+    min_visib: float = 0.5, absent: bool = False, seed: int = 0, on_record: Callable | None = None,
+) -> list[LocalisationRecord]:
+    """Records of ``localiser(frame, prompt, ViewHint())`` over ``ds`` (see the module doc).
+
+    ``prompt_for(obj_id)`` gives the prompt of an object; with ``absent`` each instance is asked
+    for a random object of the dataset that the image does not show (drawn from ``seed``).
+    """
+    from horyon.data.pairs import visible_fraction
+    from horyon.pipeline.api import ViewHint
+
+    rng = np.random.default_rng(seed)
+    object_ids = np.array(sorted(ds.object_ids()))
+    out = []
+    for scene in ds.scene_ids():
+        for im in evenly_spaced(ds.image_ids(scene), frames):
+            frame = None
+            instances = ds.instances(scene, im)
+            for inst in instances:
+                if visible_fraction(ds, inst) < min_visib:
+                    continue
+                gt_box = box_from_mask(ds.mask(scene, im, inst.inst))
+                if gt_box is None:
+                    continue
+                obj = int(inst.obj_id)
+                if absent:
+                    others = object_ids[~np.isin(object_ids, [i.obj_id for i in instances])]
+                    if others.size == 0:
+                        continue
+                    obj = int(others[rng.integers(others.size)])
+                frame = frame if frame is not None else ds.frame(scene, im)
+                prompt = prompt_for(obj)
+                t0 = time.perf_counter()
+                res = localiser(frame, prompt, ViewHint())
+                seconds = time.perf_counter() - t0
+                returned = res.box_xywh is not None
+                iou = box_iou_xywh(res.box_xywh, gt_box) if returned and not absent else 0.0
+                record = LocalisationRecord(int(scene), int(im), int(inst.obj_id), prompt, iou, returned, float(res.score or 0.0), seconds)
+                out.append(record)
+                if on_record is not None:
+                    on_record(record)
+    return out
+
+
+def summarise(records: list[LocalisationRecord], iou_threshold: float = 0.5) -> dict[str, float]:
+    """{"instances", "recall", "mean_iou", "no_box", "box_elsewhere", "median_s"} of ``records``;
+    ``box_elsewhere``: a box came back with IoU below the threshold."""
+    if not records:
+        return {"instances": 0}
+    iou = np.array([r.iou for r in records])
+    returned = np.array([r.returned for r in records])
+    hit = iou >= iou_threshold
+    return {
+        "instances": len(records),
+        "recall": float(hit.mean()),
+        "mean_iou": float(iou.mean()),
+        "no_box": float((~returned).mean()),
+        "box_elsewhere": float((returned & ~hit).mean()),
+        "median_s": float(np.median([r.seconds for r in records])),
+    }
+
+
+def per_object(records: list[LocalisationRecord], iou_threshold: float = 0.5) -> dict[int, dict[str, float]]:
+    """:func:`summarise` per object id."""
+    objs = sorted({r.obj_id for r in records})
+    return {o: summarise([r for r in records if r.obj_id == o], iou_threshold) for o in objs}
+
+
+def records_to_json(records: list[LocalisationRecord]) -> list[dict]:
+    return [asdict(r) for r in records]

@@ -1,0 +1,236 @@
+"""``horyon train-localiser``: train the whole-image localiser head on synthetic scenes, resumably.
+
+Loss per sample (heat logits z, target share y per stride-4 cell):
+``BCE(z, y)`` averaged over cells, plus Dice on samples whose object is present, plus
+``λ_peak · BCE(max z, present)``, which trains the peak probability to be the confidence that
+the prompted object is in the view at all (absent and misleading prompts have empty targets).
+
+The frozen encoders' outputs are cached once (:mod:`horyon.train.localiser_data`); only the
+head trains. ``output_dir/state.pt`` (head, optimiser, step) is written every ``save_every``
+steps and at the end, and ``--resume`` continues from it; batches are drawn from
+``(seed, step)``, so a resumed run draws the batches the uninterrupted run would have.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from tqdm import tqdm
+
+from horyon.errors import HoryonInputError
+from horyon.io.images import atomic_write_bytes, atomic_write_text
+from horyon.model.localiser import LocaliserConfig, LocaliserModel
+from horyon.train.localiser_data import EncodedViews, SampleMix, TextCache, collate, draw_samples, encode_views
+
+
+@dataclass
+class LocaliserTrainConfig:
+    """One localiser training run (``configs/localiser.yaml``)."""
+
+    data: list[str] = field(default_factory=list)  # BOP-format training datasets (horyon synth)
+    val_data: str | None = None  # unseen synthetic objects, scored every val_every steps
+    split: str = "train"
+    output_dir: str = "runs/localiser"
+    steps: int = 2000
+    batch_size: int = 32
+    lr: float = 1e-3
+    min_lr: float = 5e-5
+    weight_decay: float = 1e-4
+    lambda_dice: float = 1.0
+    lambda_peak: float = 1.0
+    val_every: int = 1000
+    save_every: int = 250
+    seed: int = 0
+    threads: int = 0  # torch threads (0 = torch's default)
+    mix: SampleMix = field(default_factory=SampleMix)
+    model: LocaliserConfig = field(default_factory=LocaliserConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        d = dataclasses.asdict(self)
+        d["model"] = self.model.to_dict()
+        d["mix"]["kind_weights"] = list(self.mix.kind_weights)
+        return d
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any], where: str = "config") -> "LocaliserTrainConfig":
+        from horyon.train.config import _section
+
+        data = dict(data)
+        model = LocaliserConfig.from_dict(data.pop("model", None) or {})
+        mix = _section(SampleMix, data.pop("mix", None), f"{where}.mix")
+        mix.kind_weights = tuple(float(w) for w in mix.kind_weights)
+        if len(mix.kind_weights) != 3:
+            raise HoryonInputError(f"{where}.mix.kind_weights: need 3 weights (standard, no_name, generic)")
+        if isinstance(data.get("data"), str):
+            data["data"] = [data["data"]]
+        cfg = _section(cls, data, where)
+        cfg.data = [str(d) for d in cfg.data]
+        cfg.mix, cfg.model = mix, model
+        if not cfg.data:
+            raise HoryonInputError(f"{where}: 'data' needs at least one training dataset folder")
+        if cfg.steps < 1 or cfg.batch_size < 1:
+            raise HoryonInputError(f"{where}: steps and batch_size must be ≥ 1")
+        return cfg
+
+
+def load_localiser_config(path: str | Path | None, overrides: list[str] | None = None) -> LocaliserTrainConfig:
+    """Read a YAML recipe (defaults when ``path`` is None) and apply ``key=value`` overrides."""
+    from horyon.train.config import read_recipe
+
+    return LocaliserTrainConfig.from_dict(*read_recipe(path, overrides))
+
+
+def localiser_loss(logits: torch.Tensor, heat: torch.Tensor, lambda_dice: float, lambda_peak: float) -> dict[str, torch.Tensor]:
+    """logits, heat (B, 1, M, M) → {"loss", "bce", "dice", "peak"} (see the module doc)."""
+    bce = F.binary_cross_entropy_with_logits(logits, heat)
+    present = (heat.flatten(1).amax(1) > 0).float()
+    p = torch.sigmoid(logits).flatten(1)
+    y = heat.flatten(1)
+    dice_each = 1.0 - (2 * (p * y).sum(1) + 1.0) / (p.sum(1) + y.sum(1) + 1.0)
+    dice = (dice_each * present).sum() / present.sum().clamp_min(1.0)
+    peak = F.binary_cross_entropy_with_logits(logits.flatten(1).amax(1), present)
+    return {"loss": bce + lambda_dice * dice + lambda_peak * peak, "bce": bce, "dice": dice, "peak": peak}
+
+
+@dataclass
+class LocaliserTrainResult:
+    output_dir: Path
+    checkpoint: Path
+    steps: int
+    wall_s: float
+    history: list[dict]
+
+
+def _lr_at(cfg: LocaliserTrainConfig, step: int) -> float:
+    warm = min(1.0, (step + 1) / 100.0)
+    cos = 0.5 * (1 + np.cos(np.pi * min(step, cfg.steps) / cfg.steps))
+    return warm * (cfg.min_lr + (cfg.lr - cfg.min_lr) * cos)
+
+
+def _prepare_dir(out: Path, cfg: LocaliserTrainConfig, resume: bool) -> None:
+    config_path = out / "config.json"
+    if resume:
+        if not (out / "state.pt").is_file():
+            raise HoryonInputError(f"--resume: {out} holds no state.pt to continue from")
+        stored = json.loads(config_path.read_text())
+        if stored != json.loads(json.dumps(cfg.to_dict())):
+            raise HoryonInputError(f"--resume: {config_path} holds another recipe; start a new output_dir")
+        return
+    if out.exists() and any(out.iterdir()):
+        raise HoryonInputError(f"output_dir {out} is not empty: choose a new one, or pass --resume to continue")
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(config_path, json.dumps(cfg.to_dict(), indent=2) + "\n")
+
+
+def cached_views(path: Path, cfg: LocaliserTrainConfig, model: LocaliserModel, progress: bool) -> EncodedViews:
+    """The encoded training views, from ``path`` when an earlier start of this run wrote it."""
+    import io
+
+    from horyon.train.localiser_data import MAP_KEYS, ViewTargets
+
+    if path.is_file():
+        d = torch.load(path, map_location="cpu", weights_only=True)
+        targets = [ViewTargets(list(o), h, list(v)) for o, h, v in zip(d["obj_ids"], d["heat"], d["visib"])]
+        prompts = {int(k): dict(v) for k, v in d["prompts"].items()}
+        return EncodedViews(*(d[k] for k in MAP_KEYS), targets, prompts, list(d["names"]))
+    with torch.no_grad():
+        views = encode_views([Path(p) for p in cfg.data], cfg.split, model, progress=progress)
+    buf = io.BytesIO()
+    torch.save({
+        **{k: getattr(views, k) for k in MAP_KEYS},
+        "obj_ids": [t.obj_ids for t in views.targets], "heat": [t.heat for t in views.targets],
+        "visib": [t.visib for t in views.targets], "prompts": {str(k): v for k, v in views.prompts.items()},
+        "names": views.names,
+    }, buf)
+    atomic_write_bytes(path, buf.getvalue())
+    return views
+
+
+def score_views(model: LocaliserModel, root: Path, split: str, frames: int = 4) -> dict[str, float]:
+    """Validation on a synthetic dataset: recall@0.5 and mean IoU with standard prompts, and the
+    share of "no box" answers for prompts of absent objects (``frames`` views per scene)."""
+    from horyon.data.bop import BopDataset
+    from horyon.data.prompts import Prompts
+    from horyon.localise.scoring import score_localiser, summarise
+    from horyon.localise.self_localise import SelfLocaliser
+
+    ds = BopDataset(root, split=split)
+    prompts = Prompts.from_dict(ds.prompts())
+    localiser = SelfLocaliser(model)
+    present = summarise(score_localiser(localiser, ds, prompts.prompt_for, frames=frames))
+    absent = summarise(score_localiser(localiser, ds, prompts.prompt_for, frames=frames, absent=True))
+    return {"val_recall": present["recall"], "val_mean_iou": present["mean_iou"], "val_absent_no_box": absent["no_box"]}
+
+
+def train_localiser(cfg: LocaliserTrainConfig, resume: bool = False, progress: bool = True) -> LocaliserTrainResult:
+    """Train (or continue) the localiser head of ``cfg``; returns the exported checkpoint's path."""
+    if cfg.threads > 0:
+        torch.set_num_threads(cfg.threads)
+    out = Path(cfg.output_dir)
+    _prepare_dir(out, cfg, resume)
+    t_start = time.perf_counter()
+    torch.manual_seed(cfg.seed)
+    model = LocaliserModel(cfg.model)
+    views = cached_views(out / "views.pt", cfg, model, progress)
+    text = TextCache(model.encoder.text_encoder)
+    head = model.head.train()
+    opt = torch.optim.AdamW(head.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
+    step, history, wall_before = 0, [], 0.0
+    if resume:
+        state = torch.load(out / "state.pt", map_location="cpu", weights_only=True)
+        head.load_state_dict(state["head"])
+        opt.load_state_dict(state["optimizer"])
+        step, wall_before = int(state["step"]), float(state["wall_s"])
+        history = json.loads((out / "history.json").read_text()) if (out / "history.json").is_file() else []
+    t_resume = time.perf_counter()
+
+    def save_state() -> None:
+        import io
+
+        buf = io.BytesIO()
+        wall = wall_before + time.perf_counter() - t_resume
+        torch.save({"head": head.state_dict(), "optimizer": opt.state_dict(), "step": step, "wall_s": wall}, buf)
+        atomic_write_bytes(out / "state.pt", buf.getvalue())
+        atomic_write_text(out / "history.json", json.dumps(history, indent=2) + "\n")
+
+    bar = tqdm(total=cfg.steps, initial=step, desc="training localiser", unit="step", disable=not progress)
+    while step < cfg.steps:
+        rng = np.random.default_rng([cfg.seed, step])
+        enc, cues, heat = collate(views, draw_samples(views, cfg.batch_size, cfg.mix, rng), text)
+        for g in opt.param_groups:
+            g["lr"] = float(_lr_at(cfg, step))
+        losses = localiser_loss(head(enc, cues), heat, cfg.lambda_dice, cfg.lambda_peak)
+        opt.zero_grad(set_to_none=True)
+        losses["loss"].backward()
+        opt.step()
+        step += 1
+        bar.update(1)
+        bar.set_postfix(loss=f"{losses['loss'].item():.3f}")
+        if not progress and step % 50 == 0:
+            print(f"step {step}/{cfg.steps} loss {losses['loss'].item():.4f} ({time.perf_counter() - t_resume:.0f} s)", flush=True)
+        if cfg.val_data and (step % cfg.val_every == 0 or step == cfg.steps):
+            head.eval()
+            scores = score_views(model, Path(cfg.val_data), cfg.split)
+            head.train()
+            history.append({"step": step, "loss": losses["loss"].item(), **scores})
+            tqdm.write(f"step {step}: {json.dumps(history[-1])}")
+        if step % cfg.save_every == 0 or step == cfg.steps:
+            save_state()
+    bar.close()
+    wall = wall_before + time.perf_counter() - t_resume
+    setup_s = t_resume - t_start
+    head.eval()
+    meta = {"steps": str(step), "train_wall_s": f"{wall:.0f}", "setup_s": f"{setup_s:.0f}", "recipe": json.dumps(cfg.to_dict())}
+    ckpt = model.save(out / "localiser.safetensors", overwrite=True, metadata=meta)
+    return LocaliserTrainResult(out, ckpt, step, wall + setup_s, history)
+
+
+__all__ = ["EncodedViews", "LocaliserTrainConfig", "LocaliserTrainResult", "load_localiser_config", "localiser_loss", "train_localiser"]

@@ -1,0 +1,200 @@
+"""Training views for the whole-image localiser: frozen-encoder outputs cached once, prompts sampled per step.
+
+Each view of a BOP-format dataset (``horyon synth``) is resized as the localiser sees it at
+inference (:func:`~horyon.geometry.crop.full_crop`), encoded once, and kept in memory as float16:
+stride-16 map, stride-8 and stride-4 skips, and the colour cues at strides 16, 8 and 4
+(:func:`~horyon.model.localiser.colour_cues`). Each annotated
+target gives a heat target: the share of each stride-4 cell covered by its ``mask_visib``.
+
+A training sample is (view, prompt, target): a present object's prompt with its heat target, or
+a prompt the view cannot answer with an empty target — an object absent from the view, or a
+present object's misleading prompt (its wrong colour).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from horyon.errors import HoryonInputError
+from horyon.geometry.crop import full_crop
+from horyon.model.encoders.base import EncoderOutput
+from horyon.model.localiser import LocaliserModel, colour_cues
+
+
+@dataclass
+class ViewTargets:
+    """Targets of one view: object ids, their heat targets (n, M, M) float16 and visible fractions."""
+
+    obj_ids: list[int]
+    heat: torch.Tensor
+    visib: list[float]
+
+
+@dataclass
+class EncodedViews:
+    """Cached encoder outputs of N views (float16) and their targets; ``prompts[obj_id][kind]``."""
+
+    fusion_map: torch.Tensor  # (N, C16, S/16, S/16)
+    skip8: torch.Tensor  # (N, C8, S/8, S/8)
+    skip4: torch.Tensor  # (N, C4, S/4, S/4)
+    cue16: torch.Tensor  # (N, 3 + n, S/16, S/16) colour cues
+    cue8: torch.Tensor  # (N, n, S/8, S/8)
+    cue4: torch.Tensor  # (N, n, S/4, S/4)
+    targets: list[ViewTargets]
+    prompts: dict[int, dict[str, str]]
+    names: list[str] = field(default_factory=list)  # "scene/im" per view
+
+    def __len__(self) -> int:
+        return len(self.targets)
+
+
+def heat_target(mask: np.ndarray, heat_size: int) -> np.ndarray:
+    """(H, W) bool mask → (heat_size, heat_size) float32: the share of each cell of the padded
+    whole-image square that the mask covers."""
+    H, W = mask.shape
+    return full_crop((W, H), heat_size).apply(mask.astype(np.float32), "area")
+
+
+def whole_image(rgb: np.ndarray, image_size: int) -> torch.Tensor:
+    """(H, W, 3) uint8 → (3, S, S) float in [0, 1]: longer side resized to S, the rest zero-padded."""
+    H, W = rgb.shape[:2]
+    crop = full_crop((W, H), image_size).apply(rgb, "area")
+    return torch.from_numpy(np.ascontiguousarray(crop)).permute(2, 0, 1).float().div(255.0)
+
+
+def _view_list(root: Path, split: str) -> tuple[list[tuple], dict[int, dict[str, str]]]:
+    from horyon.data.bop import BopDataset
+
+    ds = BopDataset(root, split=split)
+    views = [(ds, s, im) for s in ds.scene_ids() for im in ds.image_ids(s)]
+    return views, ds.prompts()
+
+
+def encode_views(
+    roots: list[Path], split: str, model: LocaliserModel, batch_size: int = 16, max_views: int | None = None,
+    progress: bool = True,
+) -> EncodedViews:
+    """Encode every view of the datasets in ``roots`` (their obj ids must not collide)."""
+    import cv2
+
+    views, prompts = [], {}
+    for root in roots:
+        v, p = _view_list(Path(root), split)
+        clash = set(p) & set(prompts)
+        if clash:
+            raise HoryonInputError(f"{root}: object ids {sorted(clash)[:5]} also used by another dataset")
+        views += v
+        prompts.update(p)
+    if max_views is not None:
+        views = views[:max_views]
+    if not views:
+        raise HoryonInputError(f"no views found in {[str(r) for r in roots]} (split {split!r})")
+    S, M = model.config.image_size, model.config.heat_size
+    maps: dict[str, list[torch.Tensor]] = {k: [] for k in MAP_KEYS}
+    targets, names = [], []
+    bar = tqdm(total=len(views), desc="encoding views", unit="view", disable=not progress)
+    for start in range(0, len(views), batch_size):
+        chunk = views[start : start + batch_size]
+        images = []
+        for ds, s, im in chunk:
+            rgb = cv2.cvtColor(cv2.imread(str(ds.rgb_path(s, im)), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            images.append(whole_image(rgb, S))
+            insts = ds.instances(s, im)
+            heat = [heat_target(ds.mask(s, im, i.inst) > 0, M) for i in insts]
+            targets.append(ViewTargets(
+                [int(i.obj_id) for i in insts],
+                torch.from_numpy(np.stack(heat)).half() if heat else torch.zeros(0, M, M, dtype=torch.float16),
+                [float(ds.visible_fraction(s, im, i.inst)) for i in insts],
+            ))
+            names.append(f"{s}/{im}")
+        batch = torch.stack(images)
+        enc = model.encoder.vision.features(batch, max_stride=16)
+        for key, value in zip(MAP_KEYS, (enc[16], enc[8], enc[4], *colour_cues(batch))):
+            maps[key].append(value.half())
+        bar.update(len(chunk))
+    bar.close()
+    return EncodedViews(*(torch.cat(maps[k]) for k in MAP_KEYS), targets, prompts, names)
+
+
+PROMPT_KINDS = ("standard", "no_name", "generic")
+MAP_KEYS = ("fusion_map", "skip8", "skip4", "cue16", "cue8", "cue4")  # the EncodedViews tensors, in order
+
+
+@dataclass
+class SampleMix:
+    """How samples are drawn: ``negative`` share with an absent object's prompt, ``misleading`` share
+    with a present object's misleading prompt (both empty targets); the rest a present object
+    (visible fraction ≥ ``min_visib``) under a prompt kind drawn with ``kind_weights``."""
+
+    negative: float = 0.25
+    misleading: float = 0.15
+    min_visib: float = 0.1
+    kind_weights: tuple[float, float, float] = (0.6, 0.2, 0.2)
+
+
+def draw_samples(views: EncodedViews, n: int, mix: SampleMix, rng: np.random.Generator) -> list[tuple[int, str, int]]:
+    """``n`` samples (view index, prompt, target index or −1 for an empty target)."""
+    all_ids = np.array(sorted(views.prompts))
+    weights = np.asarray(mix.kind_weights, float) / np.sum(mix.kind_weights)
+    out = []
+    while len(out) < n:
+        v = int(rng.integers(len(views)))
+        t = views.targets[v]
+        visible = [k for k, f in enumerate(t.visib) if f >= mix.min_visib]
+        r = rng.random()
+        if r < mix.negative or not visible:
+            absent = all_ids[~np.isin(all_ids, t.obj_ids)]
+            if absent.size == 0:
+                continue
+            obj = int(absent[rng.integers(absent.size)])
+            out.append((v, views.prompts[obj][PROMPT_KINDS[rng.choice(3, p=weights)]], -1))
+        elif r < mix.negative + mix.misleading:
+            k = visible[int(rng.integers(len(visible)))]
+            out.append((v, views.prompts[t.obj_ids[k]]["misleading"], -1))
+        else:
+            k = visible[int(rng.integers(len(visible)))]
+            out.append((v, views.prompts[t.obj_ids[k]][PROMPT_KINDS[rng.choice(3, p=weights)]], k))
+    return out
+
+
+class TextCache:
+    """MiniLM token features per distinct prompt, computed once."""
+
+    def __init__(self, text_encoder: torch.nn.Module) -> None:
+        self.encoder = text_encoder
+        self.cache: dict[str, torch.Tensor] = {}
+
+    @torch.no_grad()
+    def batch(self, prompts: list[str]) -> tuple[torch.Tensor, torch.Tensor]:
+        new = sorted({p for p in prompts if p not in self.cache})
+        for i in range(0, len(new), 64):
+            text, mask = self.encoder(new[i : i + 64])
+            for k, p in enumerate(new[i : i + 64]):
+                self.cache[p] = text[k, : int(mask[k].sum())].clone()
+        feats = [self.cache[p] for p in prompts]
+        L = max(f.shape[0] for f in feats)
+        text = torch.zeros(len(feats), L, feats[0].shape[1])
+        mask = torch.zeros(len(feats), L, dtype=torch.bool)
+        for k, f in enumerate(feats):
+            text[k, : f.shape[0]] = f
+            mask[k, : f.shape[0]] = True
+        return text, mask
+
+
+def collate(views: EncodedViews, samples: list[tuple[int, str, int]], text: TextCache) -> tuple[EncoderOutput, list[torch.Tensor], torch.Tensor]:
+    """(encoder output, colour cues, heat targets (B, 1, M, M) float32) of ``samples``."""
+    idx = torch.tensor([s[0] for s in samples])
+    M = views.skip4.shape[-1]
+    heat = torch.zeros(len(samples), 1, M, M)
+    for b, (v, _, k) in enumerate(samples):
+        if k >= 0:
+            heat[b, 0] = views.targets[v].heat[k].float()
+    t, m = text.batch([s[1] for s in samples])
+    enc = EncoderOutput(views.fusion_map[idx].float(), [views.skip8[idx].float(), views.skip4[idx].float()], t, m)
+    cues = [views.cue16[idx].float(), views.cue8[idx].float(), views.cue4[idx].float()]
+    return enc, cues, heat
