@@ -178,7 +178,7 @@ class SelfLocaliser:
     def localise(self, rgb: np.ndarray, prompt: str, image_name: str = "view") -> Localisation:
         """The box around the heat map's peak, in full-image pixels, or "not found" (see the module doc)."""
         prob, crop = self.predict_mask(rgb, prompt)
-        box_cells, component, peak = peak_component(prob, self.relative_threshold)
+        box_cells, _, peak = peak_component(prob, self.relative_threshold)
         if peak < self.min_confidence:
             return Localisation(
                 None, score=peak,
