@@ -1,5 +1,10 @@
 """The ``horyon`` command. Each subcommand is a module in this package exposing
-``register(subparsers)``; it is discovered automatically so stages stay independent."""
+``register(subparsers)``; it is discovered automatically so stages stay independent.
+
+Exit codes: 0 success, 1 the command's own "no result" (e.g. ``estimate`` found no pose), 2 bad input
+(a one-line message naming the argument or file), 3 an unexpected error (a one-line message; the
+traceback with ``horyon --debug COMMAND``), 130 interrupted.
+"""
 
 from __future__ import annotations
 
@@ -16,6 +21,9 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 from horyon.errors import HoryonInputError
 
 
+UNEXPECTED_ERROR = 3
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="horyon", description="Open-vocabulary relative object 6D pose estimation (Horyon)."
@@ -23,6 +31,7 @@ def build_parser() -> argparse.ArgumentParser:
     from horyon import __version__
 
     parser.add_argument("--version", action="version", version=f"horyon {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show the traceback of an unexpected error")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for info in sorted(pkgutil.iter_modules(__path__), key=lambda m: m.name):
         if info.name.startswith("_"):
@@ -46,6 +55,12 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print(f"horyon {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:  # noqa: BLE001 - every other failure gets its own exit code, not "no result"
+        if args.debug:
+            raise
+        print(f"horyon {args.command}: unexpected error: {type(exc).__name__}: {exc} "
+              "(run `horyon --debug ...` for the traceback)", file=sys.stderr)
+        return UNEXPECTED_ERROR
     return int(code or 0)
 
 

@@ -1,0 +1,52 @@
+"""Files we write: atomic, and with the permissions the umask gives (issue 19, item 9)."""
+
+from __future__ import annotations
+
+import os
+import stat
+
+import numpy as np
+import pytest
+
+from horyon.io.images import atomic_write_bytes, atomic_write_text, write_png
+
+
+@pytest.mark.parametrize("umask, mode", [(0o022, 0o644), (0o002, 0o664), (0o077, 0o600)])
+def test_written_files_follow_the_umask(tmp_path, umask, mode):
+    old = os.umask(umask)
+    try:
+        atomic_write_text(tmp_path / "results.json", "{}\n")
+        write_png(tmp_path / "viz" / "a.png", np.zeros((4, 4, 3), np.uint8))
+        atomic_write_bytes(tmp_path / "state.pt", b"x")
+    finally:
+        os.umask(old)
+    for name in ("results.json", "viz/a.png", "state.pt"):
+        assert stat.S_IMODE((tmp_path / name).stat().st_mode) == mode, name
+    assert not [p for p in tmp_path.rglob("*.tmp")]  # no temporary file left behind
+
+
+def test_a_failed_write_leaves_the_old_file(tmp_path):
+    target = tmp_path / "results.json"
+    atomic_write_text(target, "old\n")
+
+    with pytest.raises(TypeError):
+        atomic_write_bytes(target, object())  # type: ignore[arg-type]
+    assert target.read_text() == "old\n" and not list(tmp_path.glob(".*.tmp"))
+
+
+def test_an_unexpected_error_has_its_own_exit_code_and_one_line(monkeypatch, capsys):
+    """Issue 19, item 11: a crash is not exit 1 ("no pose found"); the traceback is behind --debug."""
+    import horyon.cli.estimate as estimate
+    from horyon.cli import UNEXPECTED_ERROR, main
+
+    def crash(args):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(estimate, "run", crash)
+    argv = ["estimate", "--anchor-rgb", "a", "--anchor-depth", "a", "--query-rgb", "q", "--query-depth", "q",
+            "--intrinsics", "k", "--prompt", "duck"]
+    assert main(argv) == UNEXPECTED_ERROR == 3
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "unexpected error: RuntimeError: boom" in err and "--debug" in err
+    with pytest.raises(RuntimeError, match="boom"):
+        main(["--debug", *argv])
