@@ -50,3 +50,31 @@ def test_an_unexpected_error_has_its_own_exit_code_and_one_line(monkeypatch, cap
     assert err.count("\n") == 1 and "unexpected error: RuntimeError: boom" in err and "--debug" in err
     with pytest.raises(RuntimeError, match="boom"):
         main(["--debug", *argv])
+
+
+class RunsCode:
+    """An object whose unpickling would call ``os.system`` (a crafted ground-truth file)."""
+
+    def __reduce__(self):
+        return (os.system, ("touch /nonexistent-horyon-pwned",))
+
+
+def test_a_pickle_that_would_run_code_is_refused(tmp_path):
+    """Issue 19, item 6: REAL275's gts/*.pkl are read with a restricted unpickler."""
+    import pickle
+
+    from horyon.errors import HoryonInputError
+    from horyon.io.safe_pickle import load_data_pickle
+
+    good = tmp_path / "good.pkl"
+    data = {"gt_RTs": np.eye(4)[None].repeat(2, 0), "gt_class_ids": np.array([1, 6]), "names": ["a", ("b", 1.5)]}
+    good.write_bytes(pickle.dumps(data, protocol=2))
+    back = load_data_pickle(good)
+    assert np.array_equal(back["gt_RTs"], data["gt_RTs"]) and back["names"] == ["a", ("b", 1.5)]
+    evil = tmp_path / "results_real_test_scene_1_0000.pkl"
+    evil.write_bytes(pickle.dumps({"gt_RTs": RunsCode()}))
+    with pytest.raises(HoryonInputError, match=r"results_real_test_scene_1_0000.pkl.*(posix|os)\.system is not allowed"):
+        load_data_pickle(evil)
+    with pytest.raises(HoryonInputError, match="not a readable data pickle"):
+        (tmp_path / "cut.pkl").write_bytes(pickle.dumps(data)[:20])
+        load_data_pickle(tmp_path / "cut.pkl")

@@ -6,7 +6,8 @@ Files read, relative to the dataset root (the folder that holds the NOCS downloa
   ``XXXX_mask.png`` (8-bit instance ids, 0 or 255 = background), ``XXXX_meta.txt``
   (one line per instance: ``instance_id class_id model_name``). The image folder may also
   be ``real/test/`` (the NOCS download) or ``split/real_test/`` (the Oryon layout).
-- ground truth: ``gts/real_test/results_real_test_scene_N_XXXX.pkl`` — a pickled dict whose
+- ground truth: ``gts/real_test/results_real_test_scene_N_XXXX.pkl`` — a pickled dict (read with a
+  restricted unpickler that rebuilds only numpy arrays and containers: a crafted file runs no code) whose
   ``gt_RTs`` (K, 4, 4) hold, for the K annotated instances in meta order, ``[s·R | t]`` with the
   object scale ``s`` folded into the rotation and ``t`` in metres. We divide the rotation by
   ``s`` and convert ``t`` to mm, so poses follow the BOP convention used everywhere else.
@@ -25,7 +26,6 @@ NOCS has visible masks only: ``mask(..., visible=False)`` returns the same mask.
 
 from __future__ import annotations
 
-import pickle
 import re
 from functools import lru_cache
 from pathlib import Path
@@ -36,6 +36,7 @@ from horyon.data.base import Instance, ObjectInfo, PoseDataset
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import box_from_mask
 from horyon.io.images import read_depth_m, read_rgb
+from horyon.io.safe_pickle import load_data_pickle
 from horyon.render.raycast import Mesh
 from horyon.scene import Intrinsics, RGBDFrame
 
@@ -241,10 +242,8 @@ def nocs_rt_to_pose_mm(RT: np.ndarray) -> np.ndarray:
 
 @lru_cache(maxsize=256)
 def _load_pickle(path: str, mtime: float) -> dict:
-    with open(path, "rb") as fh:
-        # The NOCS ground truth is only distributed as pickles; they are read as data files the
-        # user downloaded from the dataset authors.
-        data = pickle.load(fh, encoding="latin1")  # noqa: S301
+    # The NOCS ground truth is only distributed as pickles: read as data, no code runs.
+    data = load_data_pickle(path)
     if not isinstance(data, dict) or "gt_RTs" not in data:
         raise HoryonInputError(f"{path}: expected a dict with 'gt_RTs'")
     return data
