@@ -16,6 +16,38 @@ import numpy as np
 from horyon.errors import HoryonInputError
 
 
+def _read_camera_json(path: str | Path) -> dict:
+    path = Path(path)
+    if not path.is_file():
+        raise HoryonInputError(f"intrinsics file not found: {path}")
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except UnicodeDecodeError as exc:
+        raise HoryonInputError(f"intrinsics file {path} is not UTF-8 text: {exc}") from exc
+    except json.JSONDecodeError as exc:
+        raise HoryonInputError(f"intrinsics file {path} is not valid JSON: {exc}") from exc
+    if not isinstance(data, dict):
+        raise HoryonInputError(f"intrinsics file {path}: expected a JSON object, got {type(data).__name__}")
+    return data
+
+
+def _number(value, key: str, path) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        raise HoryonInputError(f"intrinsics file {path}: {key!r} must be a number, got {value!r}")
+    return float(value)
+
+
+def depth_scale_in_json(path: str | Path) -> float | None:
+    """``depth_scale`` (mm per depth unit, BOP's camera.json) of a camera file, None when it has none."""
+    data = _read_camera_json(path)
+    if "depth_scale" not in data:
+        return None
+    scale = _number(data["depth_scale"], "depth_scale", path)
+    if not scale > 0:
+        raise HoryonInputError(f"intrinsics file {path}: 'depth_scale' must be > 0, got {scale:g}")
+    return scale
+
+
 @dataclass(frozen=True)
 class Intrinsics:
     """Pinhole intrinsics in pixels, and the image size they belong to."""
@@ -59,29 +91,45 @@ class Intrinsics:
             raise HoryonInputError(f"cam_K must have 9 values, got {arr.size}")
         return cls.from_matrix(arr.reshape(3, 3), width, height)
 
+    def check_plausible(self, where: str = "intrinsics") -> "Intrinsics":
+        """Refuse a camera no RGB-D sensor has: a focal length outside 0.1–30 × the image width
+        (e.g. the lens's focal length in mm instead of pixels), or a principal point more than a
+        quarter of the image outside it. Returns ``self``."""
+        if not 0.1 * self.width <= self.fx <= 30.0 * self.width or not 0.1 * self.width <= self.fy <= 30.0 * self.width:
+            raise HoryonInputError(
+                f"{where}: fx={self.fx:g}, fy={self.fy:g} px are implausible for a {self.width}x{self.height} image "
+                f"(expected {0.1 * self.width:g}–{30 * self.width:g} px; a focal length in mm, not pixels?)"
+            )
+        if not (-0.25 * self.width <= self.cx <= 1.25 * self.width and -0.25 * self.height <= self.cy <= 1.25 * self.height):
+            raise HoryonInputError(
+                f"{where}: principal point cx={self.cx:g}, cy={self.cy:g} lies far outside the {self.width}x{self.height} image"
+            )
+        return self
+
     @classmethod
     def from_json(cls, path: str | Path, width: int | None = None, height: int | None = None) -> "Intrinsics":
-        """Read a JSON file holding either ``cam_K`` (BOP) or ``fx, fy, cx, cy``.
+        """Read a JSON object holding either ``cam_K`` (BOP) or ``fx, fy, cx, cy``, and check that the
+        camera is plausible (:meth:`check_plausible`).
 
         ``width``/``height`` come from the file when present, else from the arguments.
         """
-        path = Path(path)
-        if not path.is_file():
-            raise HoryonInputError(f"intrinsics file not found: {path}")
-        try:
-            data = json.loads(path.read_text())
-        except json.JSONDecodeError as exc:
-            raise HoryonInputError(f"intrinsics file {path} is not valid JSON: {exc}") from exc
+        data = _read_camera_json(path)
         w = data.get("width", width)
         h = data.get("height", height)
         if w is None or h is None:
             raise HoryonInputError(f"intrinsics file {path}: no width/height in the file and none given")
+        w, h = _number(w, "width", path), _number(h, "height", path)
         if "cam_K" in data:
-            return cls.from_bop_cam_K(data["cam_K"], int(w), int(h))
+            cam_K = data["cam_K"]
+            if not isinstance(cam_K, list) or len(cam_K) != 9:
+                raise HoryonInputError(f"intrinsics file {path}: 'cam_K' must be a list of 9 numbers, got {cam_K!r}")
+            K = cls.from_bop_cam_K([_number(v, "cam_K", path) for v in cam_K], int(w), int(h))
+            return K.check_plausible(f"intrinsics file {path}")
         missing = [k for k in ("fx", "fy", "cx", "cy") if k not in data]
         if missing:
             raise HoryonInputError(f"intrinsics file {path}: expected 'cam_K' or fx/fy/cx/cy, missing {missing}")
-        return cls(float(data["fx"]), float(data["fy"]), float(data["cx"]), float(data["cy"]), int(w), int(h))
+        fx, fy, cx, cy = (_number(data[k], k, path) for k in ("fx", "fy", "cx", "cy"))
+        return cls(fx, fy, cx, cy, int(w), int(h)).check_plausible(f"intrinsics file {path}")
 
     def to_dict(self) -> dict:
         return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "width": self.width, "height": self.height}

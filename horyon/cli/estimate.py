@@ -26,7 +26,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         io.add_argument(f"--{side}-depth", required=True, type=Path, help=f"{side} depth PNG (uint16, see --depth-scale)")
     io.add_argument("--intrinsics", required=True, type=Path, help="JSON with BOP 'cam_K' or fx, fy, cx, cy (anchor, and query unless --query-intrinsics)")
     io.add_argument("--query-intrinsics", type=Path, help="JSON intrinsics of the query camera when it differs")
-    io.add_argument("--depth-scale", type=float, default=1.0, help="millimetres per depth unit (BOP depth_scale; default 1.0 = mm)")
+    io.add_argument("--depth-scale", type=float,
+                    help="millimetres per depth unit (BOP depth_scale); default: the intrinsics file's depth_scale, else 1.0 = mm")
     io.add_argument("--prompt", required=True, help="text naming the object, e.g. 'yellow rubber duck'")
     for side in ("anchor", "query"):
         io.add_argument(f"--{side}-box", help=f"object box in the {side} image: x,y,w,h (pixels)")
@@ -86,13 +87,28 @@ def read_pose_mm(path: Path, arg: str) -> np.ndarray:
     raise HoryonInputError(f"{arg} {path}: expected 'T_m2c_mm' (4x4) or 'cam_R_m2c' + 'cam_t_m2c' (mm)")
 
 
+def depth_scale_mm(given: float | None, intrinsics_path: Path) -> float:
+    """``--depth-scale``, else the camera file's ``depth_scale`` (BOP: YCB-V and T-LESS use 0.1), else 1.0;
+    a given scale that disagrees with the file's is refused."""
+    from horyon.scene import depth_scale_in_json
+
+    in_file = depth_scale_in_json(intrinsics_path)
+    if given is not None and in_file is not None and abs(given - in_file) > 1e-9 * max(given, in_file):
+        raise HoryonInputError(
+            f"--depth-scale {given:g} disagrees with depth_scale {in_file:g} in {intrinsics_path}; give one of them"
+        )
+    if given is not None and not given > 0:
+        raise HoryonInputError(f"--depth-scale must be > 0, got {given:g}")
+    return given if given is not None else (in_file if in_file is not None else 1.0)
+
+
 def _load_frame(side: str, args: argparse.Namespace, intrinsics_path: Path):
     from horyon.io.images import read_depth_m, read_rgb
     from horyon.scene import Intrinsics, RGBDFrame
 
     rgb_path, depth_path = getattr(args, f"{side}_rgb"), getattr(args, f"{side}_depth")
     rgb = read_rgb(rgb_path)
-    depth = read_depth_m(depth_path, args.depth_scale)
+    depth = read_depth_m(depth_path, depth_scale_mm(args.depth_scale, intrinsics_path))
     if rgb.shape[:2] != depth.shape:
         raise HoryonInputError(
             f"--{side}-rgb {rgb_path} is {rgb.shape[1]}x{rgb.shape[0]} but --{side}-depth {depth_path} is "
