@@ -78,3 +78,43 @@ def test_a_pickle_that_would_run_code_is_refused(tmp_path):
     with pytest.raises(HoryonInputError, match="not a readable data pickle"):
         (tmp_path / "cut.pkl").write_bytes(pickle.dumps(data)[:20])
         load_data_pickle(tmp_path / "cut.pkl")
+
+
+def _predictions(tmp_path, rows):
+    from horyon.evaluate.runner import PRED_HEADER
+
+    path = tmp_path / "pred.csv"
+    path.write_text(",".join(PRED_HEADER) + "\n" + "".join(",".join(str(v) for v in r) + "\n" for r in rows))
+    return path
+
+
+@pytest.mark.parametrize(
+    "R, message",
+    [
+        ([0.0] * 9, "not a rotation"),
+        ([1, 0, 0, 0, 1, 0, 0, 0, -1], "not a rotation .*det = -1"),  # a mirror
+        ([1.1, 0, 0, 0, 1, 0, 0, 0, 1], "not a rotation"),
+        ([1, 0, 0, 0, 1, 0, 0, 0, float("nan")], "non-finite"),
+    ],
+)
+def test_evaluate_poses_refuses_what_is_not_a_rotation(tmp_path, R, message):
+    """Issue 19, item 4: ``evaluate --poses`` checks every row."""
+    from horyon.errors import HoryonInputError
+    from horyon.evaluate.runner import read_predictions
+
+    with pytest.raises(HoryonInputError, match=f"line 2 \\(pair 7\\).*{message}"):
+        read_predictions(_predictions(tmp_path, [[7, *R, 10.0, 20.0, 400.0]]))
+
+
+def test_evaluate_poses_warns_on_metres_and_keeps_lm_o_rotations(tmp_path):
+    from horyon.evaluate.runner import read_predictions
+
+    slightly_off = [1.005, 0, 0, 0, 1, 0, 0, 0, 1]  # as non-orthonormal as stored LM-O rotations get
+    with pytest.warns(UserWarning, match="below 10 mm"):
+        poses = read_predictions(_predictions(tmp_path, [[1, *slightly_off, 0.01, 0.02, 0.4]]))
+    assert poses[1][0, 0] == 1.005
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        read_predictions(_predictions(tmp_path, [[1, 1, 0, 0, 0, 1, 0, 0, 0, 1, 10.0, 20.0, 400.0]]))

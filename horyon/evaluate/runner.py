@@ -21,6 +21,7 @@ import json
 import math
 import shutil
 import time
+import warnings
 from dataclasses import dataclass, field, fields
 from functools import lru_cache
 from pathlib import Path
@@ -105,8 +106,25 @@ def _fnum(x: float) -> str:
 # --- external poses -------------------------------------------------------------------------------
 
 
+def check_rotation(R: np.ndarray, where: str, tol: float = 0.02) -> None:
+    """Refuse a matrix that is not a rotation: |RRᵀ − I| > ``tol`` (stored LM-O rotations reach 0.01),
+    or a mirror (det < 0)."""
+    if not np.all(np.isfinite(R)):
+        raise HoryonInputError(f"{where}: the pose holds non-finite values")
+    dev = float(np.abs(R @ R.T - np.eye(3)).max())
+    if dev > tol or np.linalg.det(R) <= 0:
+        raise HoryonInputError(
+            f"{where}: r11…r33 is not a rotation (|R Rᵀ − I| = {dev:.3g}, det = {np.linalg.det(R):.3g}; "
+            f"expected an orthonormal matrix with det +1)"
+        )
+
+
 def read_predictions(path: str | Path) -> dict[int, np.ndarray]:
-    """predictions.csv (header exactly ``pair_id,r11,…,r33,tx_mm,ty_mm,tz_mm``) → pair_id → T_A→Q 4×4 (mm)."""
+    """predictions.csv (header exactly ``pair_id,r11,…,r33,tx_mm,ty_mm,tz_mm``) → pair_id → T_A→Q 4×4 (mm).
+
+    Every rotation must be one (:func:`check_rotation`); translations that all stay below 10 mm
+    draw a warning, since they look like metres.
+    """
     path = Path(path)
     if not path.is_file():
         raise HoryonInputError(f"predictions file not found: {path}")
@@ -131,7 +149,15 @@ def read_predictions(path: str | Path) -> dict[int, np.ndarray]:
             T = np.eye(4, dtype=np.float64)
             T[:3, :3] = vals[:9].reshape(3, 3)
             T[:3, 3] = vals[9:]
+            check_rotation(T[:3, :3], f"{path} line {line_no} (pair {pair_id})")
+            if not np.all(np.isfinite(T[:3, 3])):
+                raise HoryonInputError(f"{path} line {line_no} (pair {pair_id}): the translation holds non-finite values")
             out[pair_id] = T
+    if out and max(float(np.linalg.norm(T[:3, 3])) for T in out.values()) < 10.0:
+        warnings.warn(
+            f"{path}: every translation is below 10 mm; tx_mm, ty_mm, tz_mm must be millimetres (metres × 1000?)",
+            stacklevel=2,
+        )
     return out
 
 
