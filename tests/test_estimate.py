@@ -124,6 +124,7 @@ def test_cli_success_writes_result_and_refuses_to_overwrite(files, tmp_path, cap
     [
         (("--anchor-box", "10,10,20"), {}, "--anchor-box: expected x,y,w,h"),
         (("--anchor-box", "500,10,20,20"), {}, "--anchor-box: box"),
+        (("--anchor-box", "-10,10,20,20"), {}, "--anchor-box: box x=-10"),  # a value, not an option
         (("--query-mask", "EMPTY"), {}, "--query-mask .* empty"),
         ((), {"anchor_depth": "small_depth"}, "must have the same size"),
         ((), {"query_rgb": "missing"}, "file not found"),

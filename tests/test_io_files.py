@@ -118,3 +118,20 @@ def test_evaluate_poses_warns_on_metres_and_keeps_lm_o_rotations(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         read_predictions(_predictions(tmp_path, [[1, 1, 0, 0, 0, 1, 0, 0, 0, 1, 10.0, 20.0, 400.0]]))
+
+
+def test_small_input_problems(tmp_path, capsys):
+    """Issue 19, item 14: a negative box value is a value, a BOM is not a column, an empty prompt fails first."""
+    from horyon.cli import attach_dash_values, main
+    from horyon.data.pairs import PAIR_HEADER, read_pairs
+
+    assert attach_dash_values(["estimate", "--anchor-box", "-10,5,20,20", "--query-box", "1,2,3,4"]) == [
+        "estimate", "--anchor-box=-10,5,20,20", "--query-box", "1,2,3,4"]
+    assert attach_dash_values(["--anchor-box", "--prompt"]) == ["--anchor-box", "--prompt"]
+    pairs = tmp_path / "pairs.csv"
+    pairs.write_bytes(("\ufeff" + ",".join(PAIR_HEADER) + "\n0,2,3,0,2,5,0,1\n").encode("utf-8"))
+    (pair,) = read_pairs(pairs)
+    assert pair.im_q == 5 and pair.obj_id == 1
+    argv = ["estimate", "--anchor-rgb", "a.png", "--anchor-depth", "a.png", "--query-rgb", "q.png", "--query-depth",
+            "q.png", "--intrinsics", "k.json", "--prompt", "  "]
+    assert main(argv) == 2 and "--prompt is empty" in capsys.readouterr().err  # before any file or model is read

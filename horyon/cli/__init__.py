@@ -41,9 +41,26 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: options whose value may start with "-" (a box at x < 0): argparse would read "-10,5,20,20" as an option
+DASH_VALUE_OPTIONS = ("--anchor-box", "--query-box")
+
+
+def attach_dash_values(argv: list[str]) -> list[str]:
+    """``["--anchor-box", "-10,5,20,20"]`` → ``["--anchor-box=-10,5,20,20"]`` for :data:`DASH_VALUE_OPTIONS`."""
+    out, i = [], 0
+    while i < len(argv):
+        if argv[i] in DASH_VALUE_OPTIONS and i + 1 < len(argv) and argv[i + 1][:1] == "-" and argv[i + 1][1:2].isdigit():
+            out.append(f"{argv[i]}={argv[i + 1]}")
+            i += 2
+            continue
+        out.append(argv[i])
+        i += 1
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
-    args = parser.parse_args(argv)
+    args = parser.parse_args(attach_dash_values(list(sys.argv[1:] if argv is None else argv)))
     if not getattr(args, "func", None):
         parser.print_help()
         return 1

@@ -175,6 +175,8 @@ def run(args: argparse.Namespace) -> int:
     from horyon.io.images import atomic_write_text
     from horyon.pipeline import estimate_pose
 
+    if not args.prompt.strip():
+        raise HoryonInputError("--prompt is empty: name the object, e.g. 'yellow rubber duck'")
     if args.out is not None and args.out.exists() and not args.overwrite:
         raise HoryonInputError(f"--out {args.out} exists; pass --overwrite to replace it")
     if args.model_mesh is not None and args.anchor_pose is None:

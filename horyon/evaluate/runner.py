@@ -129,7 +129,7 @@ def read_predictions(path: str | Path) -> dict[int, np.ndarray]:
     if not path.is_file():
         raise HoryonInputError(f"predictions file not found: {path}")
     out: dict[int, np.ndarray] = {}
-    with path.open(newline="") as fh:
+    with path.open(newline="", encoding="utf-8-sig") as fh:
         reader = csv.reader(fh)
         header = next(reader, None)
         if header is None or tuple(h.strip() for h in header) != PRED_HEADER:

@@ -127,8 +127,8 @@ def estimate_pose(
     """
     if not isinstance(anchor, RGBDFrame) or not isinstance(query, RGBDFrame):
         raise HoryonInputError("anchor and query must be horyon.RGBDFrame objects")
-    if not isinstance(prompt, str):
-        raise HoryonInputError(f"prompt must be a string, got {type(prompt).__name__}")
+    if not isinstance(prompt, str) or not prompt.strip():
+        raise HoryonInputError(f"prompt must be a non-empty string naming the object, got {prompt!r}")
     hints = []
     for frame, box, m, side in ((anchor, anchor_box, anchor_mask, "anchor"), (query, query_box, query_mask, "query")):
         hints.append(
