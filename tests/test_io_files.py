@@ -135,3 +135,42 @@ def test_small_input_problems(tmp_path, capsys):
     argv = ["estimate", "--anchor-rgb", "a.png", "--anchor-depth", "a.png", "--query-rgb", "q.png", "--query-depth",
             "q.png", "--intrinsics", "k.json", "--prompt", "  "]
     assert main(argv) == 2 and "--prompt is empty" in capsys.readouterr().err  # before any file or model is read
+
+
+def test_bad_options_fail_before_the_work(tmp_path, capsys):
+    """Issue 19, items 12 and 13: device, crop size, mesh file and an unwritable --out are checked first."""
+    import cv2
+
+    from horyon.cli import main
+    from horyon.errors import HoryonInputError
+    from horyon.render.raycast import load_mesh
+
+    rgb, depth, K = tmp_path / "rgb.png", tmp_path / "depth.png", tmp_path / "K.json"
+    cv2.imwrite(str(rgb), np.zeros((48, 64, 3), np.uint8))
+    cv2.imwrite(str(depth), np.full((48, 64), 600, np.uint16))
+    K.write_text('{"fx": 60, "fy": 60, "cx": 32, "cy": 24}')
+    base = ["estimate", "--anchor-rgb", str(rgb), "--anchor-depth", str(depth), "--query-rgb", str(rgb),
+            "--query-depth", str(depth), "--intrinsics", str(K), "--prompt", "duck", "--method", "sift"]
+    readonly = tmp_path / "ro"
+    readonly.mkdir()
+    readonly.chmod(0o500)
+    a_file = tmp_path / "a-file"
+    a_file.write_text("")
+    cases = [
+        (["--device", "banana"], "not a torch device"),
+        (["--crop-size", "100000"], "expected 32–2048"),
+        (["--out", str(a_file / "sub" / "r.json")], "cannot write there"),  # under a file: no folder can be made
+    ]
+    import torch
+
+    if not torch.cuda.is_available():
+        cases.append((["--device", "cuda"], "no CUDA device"))
+    if os.geteuid() != 0:  # root writes anywhere
+        cases.append((["--out", str(readonly / "r.json")], "cannot write there"))
+    for extra, message in cases:
+        assert main(base + extra) == 2
+        assert message in capsys.readouterr().err
+    png = tmp_path / "mesh.png"
+    cv2.imwrite(str(png), np.zeros((8, 8, 3), np.uint8))
+    with pytest.raises(HoryonInputError, match="not a mesh file"):
+        load_mesh(png)

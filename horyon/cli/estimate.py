@@ -87,6 +87,31 @@ def read_pose_mm(path: Path, arg: str) -> np.ndarray:
     raise HoryonInputError(f"{arg} {path}: expected 'T_m2c_mm' (4x4) or 'cam_R_m2c' + 'cam_t_m2c' (mm)")
 
 
+def check_device(device: str) -> None:
+    """Refuse a torch device that does not exist or is not available in this install."""
+    import torch
+
+    try:
+        dev = torch.device(device)
+    except (RuntimeError, ValueError) as exc:
+        raise HoryonInputError(f"--device {device!r}: not a torch device (cpu, cuda, cuda:1, mps): {exc}") from None
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise HoryonInputError(f"--device {device}: this torch install has no CUDA device (use --device cpu)")
+    if dev.type == "mps" and not torch.backends.mps.is_available():
+        raise HoryonInputError(f"--device {device}: MPS is not available here (use --device cpu)")
+
+
+def check_writable(path: Path, arg: str) -> None:
+    """Fail before the work when ``path`` (a file, or a folder for pictures) cannot be written."""
+    import os
+
+    folder = path if arg == "--viz" and path.is_dir() else path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent  # the first existing ancestor: missing folders are created later
+    if not folder.is_dir() or not os.access(folder, os.W_OK | os.X_OK):
+        raise HoryonInputError(f"{arg} {path}: cannot write there ({folder} is not a writable folder)")
+
+
 def depth_scale_mm(given: float | None, intrinsics_path: Path) -> float:
     """``--depth-scale``, else the camera file's ``depth_scale`` (BOP: YCB-V and T-LESS use 0.1), else 1.0;
     a given scale that disagrees with the file's is refused."""
@@ -177,6 +202,12 @@ def run(args: argparse.Namespace) -> int:
 
     if not args.prompt.strip():
         raise HoryonInputError("--prompt is empty: name the object, e.g. 'yellow rubber duck'")
+    check_device(args.device)
+    if args.crop_size is not None and not 32 <= args.crop_size <= 2048:
+        raise HoryonInputError(f"--crop-size {args.crop_size}: expected 32–2048 pixels (the paper uses 384)")
+    for arg, path in (("--out", args.out), ("--viz", args.viz)):
+        if path is not None:
+            check_writable(path, arg)
     if args.out is not None and args.out.exists() and not args.overwrite:
         raise HoryonInputError(f"--out {args.out} exists; pass --overwrite to replace it")
     if args.model_mesh is not None and args.anchor_pose is None:

@@ -65,7 +65,13 @@ def load_mesh(path: str | Path) -> Mesh:
     path = Path(path)
     if not path.is_file():
         raise HoryonInputError(f"mesh file not found: {path}")
-    return _load_mesh_cached(str(path.resolve()), path.stat().st_mtime)
+    try:
+        mesh = _load_mesh_cached(str(path.resolve()), path.stat().st_mtime)
+    except Exception as exc:  # trimesh raises many types for a file it cannot read (ValueError, KeyError, ...)
+        raise HoryonInputError(f"{path}: not a mesh file trimesh can read (PLY, OBJ, STL, ...): {exc}") from exc
+    if len(mesh.vertices) == 0 or len(mesh.faces) == 0:
+        raise HoryonInputError(f"{path}: the mesh has no faces (expected a triangle mesh in mm)")
+    return mesh
 
 
 @dataclass
