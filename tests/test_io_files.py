@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import stat
 
@@ -174,3 +175,39 @@ def test_bad_options_fail_before_the_work(tmp_path, capsys):
     cv2.imwrite(str(png), np.zeros((8, 8, 3), np.uint8))
     with pytest.raises(HoryonInputError, match="not a mesh file"):
         load_mesh(png)
+
+
+def test_one_run_per_folder_and_overwrite_only_in_our_folders(tmp_path):
+    """Issue 19, items 7 and 8."""
+    from horyon.errors import HoryonInputError
+    from horyon.evaluate.run_lock import LOCK_NAME, run_folder_lock
+    from horyon.evaluate.runner import _prepare_outdir
+
+    out = tmp_path / "run"
+    with run_folder_lock(out):
+        assert (out / LOCK_NAME).read_text().strip() == str(os.getpid())
+        with pytest.raises(HoryonInputError, match=r"in use by another run \(pid \d+\)"):
+            with run_folder_lock(out):
+                pass
+        (out / "per_pair.csv").write_text("x\n")
+    with run_folder_lock(out):  # released at the end of the block
+        pass
+    refused = tmp_path / "refused"
+    with pytest.raises(ValueError):
+        with run_folder_lock(refused):
+            raise ValueError("bad input")
+    assert not refused.exists()  # nothing written: the folder it made is gone again
+
+    foreign = tmp_path / "photos"
+    (foreign / "viz").mkdir(parents=True)
+    (foreign / "viz" / "holiday.jpg").write_bytes(b"jpg")
+    (foreign / "config.json").write_text('{"camera": "mine"}')
+    config = {"pairs_sha256": "x", "crop": "oracle", "mask": "oracle", "score_settings": {}}
+    with pytest.raises(HoryonInputError, match="not a horyon evaluation folder"):
+        _prepare_outdir(foreign, config, overwrite=True)
+    assert (foreign / "viz" / "holiday.jpg").is_file()
+    ours = tmp_path / "ours"
+    _prepare_outdir(ours, config, overwrite=False)
+    (ours / "viz").mkdir()
+    _prepare_outdir(ours, {**config, "crop": "self"}, overwrite=True)  # our folder: replaced
+    assert not (ours / "viz").exists() and json.loads((ours / "config.json").read_text())["crop"] == "self"

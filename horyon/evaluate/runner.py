@@ -7,8 +7,10 @@ OUTDIR holds ``config.json`` (written first), ``per_pair.csv`` (one row appended
 finished pair), then ``results.json`` and ``results.md`` (atomic, at the end). Rerunning into the
 same OUTDIR resumes from ``per_pair.csv``; the summary is always computed from that file's rows in
 pair-list order, so an interrupted-and-resumed run ends with the same numbers as an uninterrupted
-one. A different config refuses unless ``overwrite``. ``shard=(i, n)`` evaluates pairs i, i+n,
-i+2n, … of the list; :func:`merge_shards` combines the shards' OUTDIRs.
+one. A different config refuses unless ``overwrite``, which deletes only in a folder holding a
+horyon evaluation. One run at a time per OUTDIR: a second one fails at once (its lock,
+:mod:`horyon.evaluate.run_lock`). ``shard=(i, n)`` evaluates pairs i, i+n, i+2n, … of the list;
+:func:`merge_shards` combines the shards' OUTDIRs.
 """
 
 from __future__ import annotations
@@ -396,12 +398,30 @@ def _config_diff(a: dict, b: dict) -> list[str]:
     return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
 
 
+def _is_our_config(path: Path) -> bool:
+    """Whether ``path`` is a config.json written by ``horyon evaluate`` (or its shard merge)."""
+    try:
+        cfg = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return False
+    return isinstance(cfg, dict) and {"pairs_sha256", "crop", "mask", "score_settings"} <= set(cfg)
+
+
 def _prepare_outdir(out: Path, config: dict, overwrite: bool) -> None:
-    """Create OUTDIR; refuse a different config (or unknown results) unless ``overwrite``, which clears it."""
+    """Create OUTDIR; refuse a different config (or unknown results) unless ``overwrite``, which clears it.
+
+    ``overwrite`` deletes only in a folder that holds a horyon evaluation (its config.json), or nothing
+    of ours at all: never ``viz/`` or ``detections/`` of some other program's folder.
+    """
     cfg_path = out / "config.json"
     if out.exists() and not out.is_dir():
         raise HoryonInputError(f"--out {out} exists and is not a folder")
     existing = [n for n in OWNED_OUTPUTS if (out / n).exists()]
+    if overwrite and existing and not _is_our_config(cfg_path):
+        raise HoryonInputError(
+            f"--out {out} holds {existing} but is not a horyon evaluation folder (no config.json of ours): "
+            "--overwrite deletes only in a folder that `horyon evaluate` wrote; choose another --out"
+        )
     if existing and not overwrite:
         if not cfg_path.is_file():
             raise HoryonInputError(f"--out {out} holds {existing} but no config.json; pass --overwrite to replace them")
@@ -509,12 +529,20 @@ def run_evaluation(opts: EvalOptions, method: Any = None, dataset: PoseDataset |
 
     ``method`` may be a ready :class:`~horyon.pipeline.api.PoseMethod` (its ``name`` is recorded) instead
     of building ``opts.method`` by name; ``dataset`` may be any :class:`PoseDataset` (default: BOP reader).
+    The run holds OUTDIR's lock (:mod:`horyon.evaluate.run_lock`): a second run there fails at once.
     """
-    from horyon.evaluate.scoring import ObjectEvalModel, ScoreSettings
+    from horyon.evaluate.run_lock import run_folder_lock
 
     if method is not None:
         opts.method = getattr(method, "name", type(method).__name__)
     _check_options(opts)
+    with run_folder_lock(Path(opts.out)):
+        return _run_evaluation(opts, method, dataset)
+
+
+def _run_evaluation(opts: EvalOptions, method: Any, dataset: PoseDataset | None) -> dict:
+    from horyon.evaluate.scoring import ObjectEvalModel, ScoreSettings
+
     out = Path(opts.out)
     dataset = dataset or _open_dataset(opts)
     all_pairs = read_pairs(opts.pairs)
@@ -704,6 +732,13 @@ def _json_safe(obj: Any) -> Any:
 
 def merge_shards(shard_dirs: list[Path], out: Path, overwrite: bool = False) -> dict:
     """Combine complete shard OUTDIRs (same config, shards 0..n-1 of one pair list) into ``out``."""
+    from horyon.evaluate.run_lock import run_folder_lock
+
+    with run_folder_lock(Path(out)):
+        return _merge_shards(shard_dirs, Path(out), overwrite)
+
+
+def _merge_shards(shard_dirs: list[Path], out: Path, overwrite: bool) -> dict:
     if not shard_dirs:
         raise HoryonInputError("--merge needs the shard OUTDIRs")
     configs, shards = [], {}
