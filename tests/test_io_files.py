@@ -211,3 +211,20 @@ def test_one_run_per_folder_and_overwrite_only_in_our_folders(tmp_path):
     (ours / "viz").mkdir()
     _prepare_outdir(ours, {**config, "crop": "self"}, overwrite=True)  # our folder: replaced
     assert not (ours / "viz").exists() and json.loads((ours / "config.json").read_text())["crop"] == "self"
+
+
+def test_resume_with_other_weights_behind_the_same_path_is_refused(tmp_path):
+    """Issue 19, item 5: config.json records the weights' content hash and the package version."""
+    from horyon.errors import HoryonInputError
+    from horyon.evaluate.runner import _prepare_outdir, _weights_sha256
+
+    ckpt = tmp_path / "head.safetensors"
+    ckpt.write_bytes(b"model A")
+    base = {"pairs_sha256": "x", "crop": "oracle", "mask": "oracle", "score_settings": {}, "checkpoint": str(ckpt),
+            "horyon_version": "0.1.0"}
+    out = tmp_path / "run"
+    _prepare_outdir(out, {**base, "checkpoint_sha256": _weights_sha256(str(ckpt), "horyon")}, overwrite=False)
+    ckpt.write_bytes(b"model B")  # the file was swapped between the runs
+    with pytest.raises(HoryonInputError, match="differs in: checkpoint_sha256"):
+        _prepare_outdir(out, {**base, "checkpoint_sha256": _weights_sha256(str(ckpt), "horyon")}, overwrite=False)
+    assert _weights_sha256(None, "horyon") is not None and _weights_sha256(None, "localiser") is not None  # packaged

@@ -100,6 +100,18 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
+def _weights_sha256(path: str | None, which: str) -> str | None:
+    """Content hash of the weights a run uses (the given file, else the packaged one), so that a resume
+    with other weights behind the same path is refused."""
+    if path is None:
+        if which == "horyon":
+            from horyon.model import default_checkpoint_path as default
+        else:
+            from horyon.localise.self_localise import default_localiser_path as default
+        path = default()
+    return _sha256(Path(path)) if path is not None and Path(path).is_file() else None
+
+
 def _fnum(x: float) -> str:
     """Exact text of a float (shortest round-trip repr), so resumed runs re-read identical values."""
     return repr(float(x))
@@ -443,6 +455,8 @@ def _prepare_outdir(out: Path, config: dict, overwrite: bool) -> None:
 def _make_config(opts: EvalOptions, dataset: PoseDataset, n_pairs_in_file: int, method: Any) -> dict:
     from dataclasses import asdict
 
+    from horyon import __version__ as horyon_version
+
     from horyon.evaluate.scoring import ScoreSettings
 
     prompts_path = Path(opts.prompts) if opts.prompts else Path(dataset.root) / "prompts.json"
@@ -467,8 +481,11 @@ def _make_config(opts: EvalOptions, dataset: PoseDataset, n_pairs_in_file: int, 
         "prompts": str(prompts_path.resolve()),
         "prompts_sha256": _sha256(prompts_path) if prompts_path.is_file() else None,
         "checkpoint": opts.checkpoint,
+        "checkpoint_sha256": _weights_sha256(opts.checkpoint, "horyon") if opts.method == "horyon" else None,
         "detector": opts.detector,
         "localiser": opts.localiser,
+        "localiser_sha256": _weights_sha256(opts.localiser, "localiser") if opts.crop == "self" else None,
+        "horyon_version": horyon_version,
         "score_settings": settings,
         "shard": None if opts.shard is None else f"{opts.shard[0]}/{opts.shard[1]}",
     }
