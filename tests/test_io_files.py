@@ -228,3 +228,18 @@ def test_resume_with_other_weights_behind_the_same_path_is_refused(tmp_path):
     with pytest.raises(HoryonInputError, match="differs in: checkpoint_sha256"):
         _prepare_outdir(out, {**base, "checkpoint_sha256": _weights_sha256(str(ckpt), "horyon")}, overwrite=False)
     assert _weights_sha256(None, "horyon") is not None and _weights_sha256(None, "localiser") is not None  # packaged
+
+
+def test_a_repeated_header_in_per_pair_csv_is_not_a_row(tmp_path):
+    """Issue 19, item 14: a per_pair.csv with a second header line (two files joined) resumes."""
+    from horyon.errors import HoryonInputError
+    from horyon.evaluate.runner import PER_PAIR_HEADER, read_per_pair
+
+    header = ",".join(PER_PAIR_HEADER)
+    row = ",".join(["3", *["0"] * (len(PER_PAIR_HEADER) - 1)])
+    path = tmp_path / "per_pair.csv"
+    path.write_text(f"{header}\n{row}\n{header}\n{row.replace('3', '4', 1)}\n")
+    assert [r["pair_id"] for r in read_per_pair(path)] == ["3", "4"]
+    path.write_text(f"{header}\n{row.replace('3', 'x', 1)}\n")
+    with pytest.raises(HoryonInputError, match="line 2: pair_id 'x' is not an integer"):
+        read_per_pair(path)

@@ -396,7 +396,14 @@ def read_per_pair(path: Path, repair: bool = False) -> list[dict[str, str]]:
         return []
     if tuple(header) != PER_PAIR_HEADER:
         raise HoryonInputError(f"{path}: not a per_pair.csv of this version of horyon (unexpected header)")
-    return [dict(zip(header, r)) for r in reader if len(r) == len(header)]
+    rows = []
+    for line_no, r in enumerate(reader, start=2):
+        if len(r) != len(header) or tuple(r) == PER_PAIR_HEADER:  # a repeated header (files joined by hand)
+            continue
+        if not r[0].strip().isdigit():
+            raise HoryonInputError(f"{path} line {line_no}: pair_id {r[0]!r} is not an integer")
+        rows.append(dict(zip(header, r)))
+    return rows
 
 
 # --- config ----------------------------------------------------------------------------------------
