@@ -85,3 +85,20 @@ def test_pictures_of_a_failed_estimate(tmp_path):
     a, q, _ = scene()
     paths = save_pair_pictures(tmp_path, "fail", a, q, estimate(success=False))
     assert [p.name for p in paths] == ["fail_overlay.png", "fail_matches.png"]
+
+
+def test_matches_picture_shows_inliers_clearly_and_outliers_faint():
+    """Issue 19, item 14: with 2 % inliers the green lines must stand out of the red ones."""
+    from horyon.viz.pictures import GREEN, RED, _zoom_crop, matches_picture
+
+    W, H = 160, 120
+    rgb = np.full((H, W, 3), 128, np.uint8)
+    frame = RGBDFrame(rgb, np.ones((H, W), np.float32), Intrinsics(150.0, 150.0, W / 2, H / 2, W, H))
+    uv = np.array([[40, 30], [120, 90]])
+    est = PoseEstimate(np.eye(4), True, n_matches=2, n_inliers=1, matches_anchor_uv=uv, matches_query_uv=uv,
+                       inliers=np.array([True, False]), boxes=((0, 0, W, H), (0, 0, W, H)))
+    img = matches_picture(frame, frame, est, size_px=160)
+    (ga, gv), (ra, rv) = _zoom_crop(frame, (0, 0, W, H), 160).full_to_crop(uv + 0.5).astype(int)
+    green_dot, red_dot = img[gv, ga], img[rv, ra]
+    assert tuple(int(v) for v in green_dot) == tuple(GREEN)
+    assert tuple(int(v) for v in red_dot) != tuple(RED) and red_dot[0] > red_dot[1]  # a faint red tint of the grey

@@ -134,7 +134,9 @@ def _zoom_crop(frame: RGBDFrame, box_xywh, size_px: int) -> SquareCrop:
 def matches_picture(
     anchor: RGBDFrame, query: RGBDFrame, estimate: PoseEstimate, max_lines: int = MAX_LINES, size_px: int = 480
 ) -> np.ndarray:
-    """Anchor | query side by side, zoomed on the object boxes, with match lines: inliers green, outliers red."""
+    """Anchor | query side by side, zoomed on the object boxes, with match lines: inliers green and opaque,
+    outliers faint red (dense matching has far more outliers than inliers: drawn alike they hide them).
+    At most ``max_lines`` inliers and a third of that of outliers, drawn at random."""
     boxes = estimate.boxes or (None, None)
     crop_a, crop_q = _zoom_crop(anchor, boxes[0], size_px), _zoom_crop(query, boxes[1], size_px)
     gap = 4
@@ -146,15 +148,22 @@ def matches_picture(
     pq = crop_q.full_to_crop(np.asarray(estimate.matches_query_uv, dtype=np.float64) + 0.5) + [size_px + gap, 0]
     inl = np.zeros(len(pa), bool) if estimate.inliers is None else np.asarray(estimate.inliers, bool)
     rng = np.random.default_rng(0)
-    order = rng.permutation(len(pa))[:max_lines]
-    order = order[np.argsort(inl[order], kind="stable")]  # outliers first, inliers drawn on top
-    for i in order:  # drawing only: at most max_lines lines
-        a, q = tuple(int(v) for v in pa[i]), tuple(int(v) for v in pq[i])
-        colour = GREEN if inl[i] else RED
-        cv2.line(canvas, a, q, colour, 1, cv2.LINE_AA)
-        cv2.circle(canvas, a, 2, colour, -1)
-        cv2.circle(canvas, q, 2, colour, -1)
-    shown = f" ({len(order)} drawn)" if len(order) < len(pa) else ""
+    inliers, outliers = np.flatnonzero(inl), np.flatnonzero(~inl)
+    inliers = rng.permutation(inliers)[:max_lines]
+    outliers = rng.permutation(outliers)[: max(1, max_lines // 3)]
+
+    def draw(img: np.ndarray, idx: np.ndarray, colour: tuple) -> None:
+        for i in idx:  # drawing only: a bounded number of lines
+            a, q = tuple(int(v) for v in pa[i]), tuple(int(v) for v in pq[i])
+            cv2.line(img, a, q, colour, 1, cv2.LINE_AA)
+            cv2.circle(img, a, 2, colour, -1)
+            cv2.circle(img, q, 2, colour, -1)
+
+    faint = canvas.copy()
+    draw(faint, outliers, RED)
+    canvas = cv2.addWeighted(faint, 0.3, canvas, 0.7, 0.0)
+    draw(canvas, inliers, GREEN)
+    shown = f" ({len(inliers)} inliers, {len(outliers)} faint outliers drawn)"
     return label(canvas, f"{int(inl.sum())} inliers / {len(pa)} matches{shown}", GREEN if estimate.success else RED)
 
 
