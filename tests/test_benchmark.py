@@ -70,3 +70,31 @@ def test_shipped_prompts():
     lm = load_suite_prompts("lm")
     assert lm["2"] == {"name": "benchvise", "generic": "benchvise", "verified": False}
     assert len(load_suite_prompts("ycbv")) == 21 and len(load_suite_prompts("real275")) == 18
+
+
+def test_a_datasets_own_prompts_win_and_prompt_free_methods_need_none(tmp_path):
+    """Issue 19, item 15: a YCB-V folder with its own described prompts.json, and XFeat† without any."""
+    from types import SimpleNamespace
+
+    from horyon.evaluate.runner import _uses_prompts
+    from horyon.suites import get_suite
+    from horyon.suites.run import prompts_for_dataset
+
+    class Own:
+        def prompts(self):
+            return {1: {"name": "master chef can", "standard": "blue coffee can with a red lid"}, 99: {"standard": "x"}}
+
+    table = prompts_for_dataset(get_suite("ycbv"), Own(), None)
+    assert table["1"]["standard"] == "blue coffee can with a red lid" and table["1"]["generic"] == "master chef can"
+    assert table["99"] == {"standard": "x"} and len(table) == 22  # the shipped 21 objects, plus the dataset's own
+
+    class NoPrompts:
+        def prompts(self):
+            from horyon.errors import HoryonInputError
+
+            raise HoryonInputError("no prompts.json")
+
+    assert prompts_for_dataset(get_suite("ycbv"), NoPrompts(), None)["2"]["generic"] == "cracker box"
+    xfeat = SimpleNamespace(correspondences=SimpleNamespace(uses_prompt=False))
+    horyon = SimpleNamespace(correspondences=SimpleNamespace(uses_prompt=True))
+    assert not _uses_prompts(xfeat, "oracle") and _uses_prompts(xfeat, "self") and _uses_prompts(horyon, "oracle")

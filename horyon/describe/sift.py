@@ -24,6 +24,7 @@ class SiftCorrespondences:
 
     name = "sift"
     predicts_masks = False
+    uses_prompt = False  # whether the text changes the matches
 
     def __init__(
         self,

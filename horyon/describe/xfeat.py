@@ -74,6 +74,7 @@ class XFeatCorrespondences:
 
     name = "xfeat"
     predicts_masks = False
+    uses_prompt = False  # whether the text changes the matches
 
     def __init__(
         self,

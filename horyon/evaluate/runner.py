@@ -586,7 +586,7 @@ def _run_evaluation(opts: EvalOptions, method: Any, dataset: PoseDataset | None)
         method = method if method is not None else _build_method(opts, out)
         source = _MethodSource(method, opts.crop, opts.mask)
     prompts = None
-    if isinstance(source, _MethodSource):
+    if isinstance(source, _MethodSource) and _uses_prompts(source.method, opts.crop):
         prompts = _prompt_table(dataset, opts)
         prompts.check([p.obj_id for p in selection], opts.prompt_type)
     viz = _viz_function() if opts.viz_pairs else None
@@ -676,6 +676,13 @@ def _ious(est, views: _Views, inst_a, inst_q, mask_iou) -> tuple[float | None, f
     for pred, inst in ((est.mask_anchor, inst_a), (est.mask_query, inst_q)):
         out.append(None if pred is None else mask_iou(pred, views.mask(inst.scene_id, inst.im_id, inst.inst)))
     return tuple(out)
+
+
+def _uses_prompts(method: Any, crop: str) -> bool:
+    """Whether the method reads the prompt: a text-driven localiser, or a correspondence stage whose
+    ``uses_prompt`` is not False (SIFT† and XFeat† need no prompt table at all)."""
+    stage = getattr(method, "correspondences", None)
+    return crop in ("self", "gdino") or getattr(stage, "uses_prompt", True)
 
 
 def _prompt_table(dataset: PoseDataset, opts: EvalOptions):

@@ -120,6 +120,7 @@ class HoryonCorrespondences:
 
     name = "horyon"
     predicts_masks = True
+    uses_prompt = True  # whether the text changes the matches
 
     def __init__(
         self,

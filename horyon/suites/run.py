@@ -53,9 +53,10 @@ class DatasetOutcome:
 def prompts_for_dataset(suite: SuiteDataset, dataset: PoseDataset, override: Path | None) -> dict | None:
     """The prompt table (obj_id → variants, strings only) a benchmark run gives the method.
 
-    Order: ``--prompts`` (a file, or ``<folder>/<name>.json``), the prompts shipped for the suite,
-    the dataset folder's own ``prompts.json``; None when there are none (methods that need
-    prompts then fail with a message naming the missing file).
+    ``--prompts`` (a file, or ``<folder>/<name>.json``) when given; else the dataset folder's own
+    ``prompts.json`` merged over the prompts shipped for the suite (the dataset's entries win, per
+    object and per prompt type; the shipped table fills what it lacks); None when there are none
+    (methods that need prompts then fail with a message naming the missing file).
     """
     raw: dict | None = None
     if override is not None:
@@ -66,13 +67,18 @@ def prompts_for_dataset(suite: SuiteDataset, dataset: PoseDataset, override: Pat
     elif suite.kind == "real275":
         raw = {str(k): v for k, v in dataset.prompts().items()}
     else:
+        shipped: dict = {}
         try:
-            raw = load_suite_prompts(suite.name)
+            shipped = load_suite_prompts(suite.name)
         except HoryonInputError:
-            try:
-                raw = {str(k): v for k, v in dataset.prompts().items()}
-            except HoryonInputError:
-                return None
+            pass
+        try:
+            own = {str(k): v for k, v in dataset.prompts().items()}
+        except HoryonInputError:
+            own = {}
+        if not shipped and not own:
+            return None
+        raw = {k: {**shipped.get(k, {}), **own.get(k, {})} for k in sorted({*shipped, *own}, key=int)}
     return {str(k): {f: v for f, v in entry.items() if isinstance(v, str)} for k, entry in raw.items()}
 
 
