@@ -243,3 +243,19 @@ def test_a_repeated_header_in_per_pair_csv_is_not_a_row(tmp_path):
     path.write_text(f"{header}\n{row.replace('3', 'x', 1)}\n")
     with pytest.raises(HoryonInputError, match="line 2: pair_id 'x' is not an integer"):
         read_per_pair(path)
+
+
+def test_results_name_no_absolute_local_path(tmp_path):
+    """Issue 19, item 10: locations in config.json / results.json are relative to the run folder."""
+    from horyon.evaluate.runner import LOCATION_KEYS, _prepare_outdir, portable_locations
+
+    out = tmp_path / "runs" / "a"
+    config = {"pairs_sha256": "x", "crop": "oracle", "mask": "oracle", "score_settings": {},
+              "dataset": str(tmp_path / "data" / "lmo"), "pairs": str(tmp_path / "runs" / "pairs.csv"),
+              "poses": None, "prompts": str(tmp_path / "data" / "lmo" / "prompts.json"), "method": "xfeat"}
+    assert portable_locations(config, out)["pairs"] == "../pairs.csv"
+    _prepare_outdir(out, config, overwrite=False)
+    stored = json.loads((out / "config.json").read_text())
+    assert stored["dataset"] == "../../data/lmo" and stored["poses"] is None
+    assert not any(str(tmp_path) in str(stored[k]) for k in LOCATION_KEYS)
+    assert (out / stored["pairs"]).resolve() == (tmp_path / "runs" / "pairs.csv").resolve()

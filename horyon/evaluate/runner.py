@@ -409,6 +409,16 @@ def read_per_pair(path: Path, repair: bool = False) -> list[dict[str, str]]:
 # --- config ----------------------------------------------------------------------------------------
 
 
+def portable_locations(config: dict, out: Path) -> dict:
+    """``config`` with its file locations (:data:`LOCATION_KEYS`) relative to the run folder ``out``, so
+    that config.json and results.json name no absolute local path and a moved folder still reads."""
+    import os
+
+    base = Path(out).resolve()
+    return {k: (os.path.relpath(v, base) if k in LOCATION_KEYS and isinstance(v, str) and Path(v).is_absolute() else v)
+            for k, v in config.items()}
+
+
 def _identity(config: dict, ignore: tuple[str, ...] = ()) -> dict:
     return {k: v for k, v in config.items() if k not in LOCATION_KEYS and k not in ignore}
 
@@ -456,7 +466,7 @@ def _prepare_outdir(out: Path, config: dict, overwrite: bool) -> None:
             p = out / name
             shutil.rmtree(p) if p.is_dir() else p.unlink()
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(cfg_path, json.dumps(config, indent=2, sort_keys=True) + "\n")
+    atomic_write_text(cfg_path, json.dumps(portable_locations(config, out), indent=2, sort_keys=True) + "\n")
 
 
 def _make_config(opts: EvalOptions, dataset: PoseDataset, n_pairs_in_file: int, method: Any) -> dict:
@@ -742,7 +752,7 @@ def finalise(out: Path, config: dict, selection: list[Pair], names: dict[int, st
     records = [_record(rows[p.pair_id]) for p in selection if p.pair_id in rows]
     if not records:
         raise HoryonInputError(f"{out}: no evaluated pairs to summarise")
-    results = build_results(records, config, len(selection) if n_total is None else n_total, names)
+    results = build_results(records, portable_locations(config, out), len(selection) if n_total is None else n_total, names)
     atomic_write_text(out / "results.json", json.dumps(_json_safe(results), indent=2) + "\n")
     atomic_write_text(out / "results.md", to_markdown(results))
     return results
@@ -790,6 +800,7 @@ def _merge_shards(shard_dirs: list[Path], out: Path, overwrite: bool) -> dict:
         shards[i] = (d, n)
         configs.append((d, cfg))
     ref_dir, ref = configs[0]
+    ref = {k: (str((Path(ref_dir) / v).resolve()) if k in LOCATION_KEYS and isinstance(v, str) else v) for k, v in ref.items()}
     for d, cfg in configs[1:]:
         diff = _config_diff(_identity(ref, ("shard",)), _identity(cfg, ("shard",)))
         if diff:
@@ -798,7 +809,7 @@ def _merge_shards(shard_dirs: list[Path], out: Path, overwrite: bool) -> dict:
     if len(n) != 1 or sorted(shards) != list(range(next(iter(n)))):
         raise HoryonInputError(f"--merge needs shards 0..n-1 of one split, got {sorted(cfg['shard'] for _, cfg in configs)}")
     n = next(iter(n))
-    position = _pair_positions(ref)
+    position = _pair_positions(ref, ref_dir)
     rows: list[tuple[int, dict]] = []
     for i, (d, _) in sorted(shards.items()):
         for j, r in enumerate(read_per_pair(d / "per_pair.csv")):
@@ -825,9 +836,9 @@ def _merge_shards(shard_dirs: list[Path], out: Path, overwrite: bool) -> dict:
     return finalise(out, config, selection, names)
 
 
-def _pair_positions(config: dict) -> dict[int, int] | None:
+def _pair_positions(config: dict, folder: Path) -> dict[int, int] | None:
     """pair_id → position in the pair list, when the config's pairs file is here (same content)."""
-    path = Path(config["pairs"])
+    path = folder / config["pairs"]  # stored relative to the run folder (an absolute path stays absolute)
     if not path.is_file() or _sha256(path) != config["pairs_sha256"]:
         return None
     return {p.pair_id: k for k, p in enumerate(read_pairs(path))}
