@@ -58,3 +58,19 @@ def test_the_camera_files_depth_scale_is_used_and_a_disagreement_refused(tmp_pat
         depth_scale_mm(1.0, bop)
     with pytest.raises(HoryonInputError, match="depth_scale' must be > 0"):
         depth_scale_mm(None, write(tmp_path, {**GOOD, "depth_scale": 0}, "zero.json"))
+
+
+def test_depth_in_the_wrong_unit_is_refused_with_the_scale_that_fits():
+    """Issue 19, item 1 (the plausibility half): centimetres or metres read as millimetres."""
+    import numpy as np
+
+    from horyon.cli.estimate import check_depth_range
+
+    check_depth_range(np.full((4, 4), 0.6, np.float32), "d", 1.0)
+    check_depth_range(np.zeros((4, 4), np.float32), "d", 1.0)  # no depth: reported later, per view
+    with pytest.raises(HoryonInputError, match=r"median depth 0.06 m .*--depth-scale 10 would make it 0.60 m"):
+        check_depth_range(np.full((4, 4), 0.06, np.float32), "--anchor-depth cm.png", 1.0)  # cm read as mm
+    with pytest.raises(HoryonInputError, match=r"--depth-scale 1000 would make it 0.60 m"):
+        check_depth_range(np.full((4, 4), 0.0006, np.float32), "d", 1.0)  # float metres read as mm
+    with pytest.raises(HoryonInputError, match="outside what RGB-D sensors measure"):
+        check_depth_range(np.full((4, 4), 60.0, np.float32), "d", 1.0)

@@ -112,6 +112,27 @@ def check_writable(path: Path, arg: str) -> None:
         raise HoryonInputError(f"{arg} {path}: cannot write there ({folder} is not a writable folder)")
 
 
+SENSOR_RANGE_M = (0.1, 10.0)  # what RGB-D sensors measure
+
+
+def check_depth_range(depth_m: np.ndarray, what: str, scale_mm: float) -> None:
+    """Refuse depth whose median valid value lies outside :data:`SENSOR_RANGE_M`: a wrong unit would
+    give a confident pose with the translation scaled by it. The message names the scale that fits."""
+    valid = depth_m[np.isfinite(depth_m) & (depth_m > 0)]
+    if valid.size == 0:
+        return  # no depth at all: the pipeline reports it per view
+    median = float(np.median(valid))
+    lo, hi = SENSOR_RANGE_M
+    if lo <= median <= hi:
+        return
+    fits = [f for f in (10.0, 100.0, 1000.0, 0.1, 0.01, 0.001) if 0.3 <= median * f <= 3.0]
+    hint = f"; --depth-scale {scale_mm * fits[0]:g} would make it {median * fits[0]:.2f} m" if fits else ""
+    raise HoryonInputError(
+        f"{what}: median depth {median:.4g} m with --depth-scale {scale_mm:g} mm per unit is outside what RGB-D "
+        f"sensors measure ({lo:g}–{hi:g} m){hint}"
+    )
+
+
 def depth_scale_mm(given: float | None, intrinsics_path: Path) -> float:
     """``--depth-scale``, else the camera file's ``depth_scale`` (BOP: YCB-V and T-LESS use 0.1), else 1.0;
     a given scale that disagrees with the file's is refused."""
@@ -133,7 +154,9 @@ def _load_frame(side: str, args: argparse.Namespace, intrinsics_path: Path):
 
     rgb_path, depth_path = getattr(args, f"{side}_rgb"), getattr(args, f"{side}_depth")
     rgb = read_rgb(rgb_path)
-    depth = read_depth_m(depth_path, depth_scale_mm(args.depth_scale, intrinsics_path))
+    scale = depth_scale_mm(args.depth_scale, intrinsics_path)
+    depth = read_depth_m(depth_path, scale)
+    check_depth_range(depth, f"--{side}-depth {depth_path}", scale)
     if rgb.shape[:2] != depth.shape:
         raise HoryonInputError(
             f"--{side}-rgb {rgb_path} is {rgb.shape[1]}x{rgb.shape[0]} but --{side}-depth {depth_path} is "
