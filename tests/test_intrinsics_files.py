@@ -74,3 +74,14 @@ def test_depth_in_the_wrong_unit_is_refused_with_the_scale_that_fits():
         check_depth_range(np.full((4, 4), 0.0006, np.float32), "d", 1.0)  # float metres read as mm
     with pytest.raises(HoryonInputError, match="outside what RGB-D sensors measure"):
         check_depth_range(np.full((4, 4), 60.0, np.float32), "d", 1.0)
+
+
+def test_a_pose_on_a_handful_of_inliers_is_flagged_low_confidence():
+    """Issue 19, item 3: 7 inliers of 7,846 is reported as low confidence (the result JSON says so too)."""
+    import numpy as np
+
+    from horyon.pipeline.api import LOW_CONFIDENCE_INLIERS, PoseEstimate
+
+    assert PoseEstimate(np.eye(4), True, n_matches=7846, n_inliers=7).low_confidence
+    assert not PoseEstimate(np.eye(4), True, n_matches=6022, n_inliers=121).low_confidence  # the demo: 2 %, fine
+    assert not PoseEstimate.failure("no pose", n_inliers=3).low_confidence and LOW_CONFIDENCE_INLIERS == 15

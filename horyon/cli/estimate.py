@@ -198,6 +198,7 @@ def result_dict(estimate, args: argparse.Namespace, crop: str, mask: str) -> dic
         "T_a2q_mm": T_mm.tolist(),
         "n_matches": int(estimate.n_matches),
         "n_inliers": int(estimate.n_inliers),
+        "low_confidence": estimate.low_confidence,
         "timings_s": {k: round(float(v), 6) for k, v in estimate.timings_s.items()},
         "boxes_xywh": None if estimate.boxes is None else {"anchor": list(estimate.boxes[0]), "query": list(estimate.boxes[1])},
         "matches": {
@@ -312,8 +313,11 @@ def run(args: argparse.Namespace) -> int:
     timing = " ".join(f"{k}={v:.3f}s" for k, v in estimate.timings_s.items())
     if estimate.success:
         print(f"success: {estimate.n_inliers}/{estimate.n_matches} inliers, t = [{t[0]:.1f}, {t[1]:.1f}, {t[2]:.1f}] mm; {timing}")
+        if estimate.low_confidence:
+            print(f"warning: low confidence: the pose rests on only {estimate.n_inliers} inliers; check the intrinsics "
+                  "and the depth unit", file=sys.stderr)
     else:
         print(f"failed: {estimate.reason}; {timing}", file=sys.stderr)
     if args.out is None:
-        print(json.dumps({k: result[k] for k in ("success", "reason", "T_a2q_mm", "n_matches", "n_inliers")}))
+        print(json.dumps({k: result[k] for k in ("success", "reason", "T_a2q_mm", "n_matches", "n_inliers", "low_confidence")}))
     return 0 if estimate.success else 1

@@ -21,6 +21,9 @@ class ViewHint:
     mask: np.ndarray | None = None  # (H, W) bool, full image
 
 
+LOW_CONFIDENCE_INLIERS = 15
+
+
 @dataclass
 class PoseEstimate:
     """Result of one anchor/query estimate."""
@@ -41,6 +44,13 @@ class PoseEstimate:
     @classmethod
     def failure(cls, reason: str, **kwargs) -> "PoseEstimate":
         return cls(transform=np.eye(4), success=False, reason=reason, **kwargs)
+
+    @property
+    def low_confidence(self) -> bool:
+        """A pose resting on fewer than :data:`LOW_CONFIDENCE_INLIERS` inliers: the registration's
+        minimum can be met by chance (wrong intrinsics gave 7 of 7,846). Not a failure: dense matching
+        yields few-percent inlier ratios on good poses too, so only the count is judged."""
+        return bool(self.success and self.n_inliers < LOW_CONFIDENCE_INLIERS)
 
 
 class PoseMethod(Protocol):
