@@ -1,6 +1,6 @@
 import pytest
 
-from horyon.bench.localise import box_iou_xywh
+from horyon.localise.scoring import box_iou_xywh
 
 
 def test_box_iou():

@@ -15,7 +15,7 @@ import argparse
 import json
 from pathlib import Path
 
-from horyon.localise.scoring import box_iou_xywh  # noqa: F401  (re-exported: the bench's IoU)
+from horyon.errors import HoryonInputError
 
 NAME = "localise"
 HELP = "box recall@0.5 / no-box share / s per image of the self or GroundingDINO localiser on a BOP dataset"
@@ -39,25 +39,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--json", type=Path, help="write the summary, per-object figures and every record here")
 
 
-def _prompt_table(args: argparse.Namespace, ds):
-    from horyon.data.prompts import Prompts
-
-    if args.prompts is not None:
-        try:
-            data = json.loads(args.prompts.read_text(encoding="utf-8"))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise_input(f"--prompts {args.prompts}: cannot read a JSON prompt table: {exc}")
-        return Prompts.from_dict(data, str(args.prompts))
-    table = getattr(ds, "prompt_table", None)
-    return table if table is not None else Prompts.from_dict(ds.prompts())
-
-
-def raise_input(message: str) -> None:
-    from horyon.errors import HoryonInputError
-
-    raise HoryonInputError(message)
-
-
 def _format(name: str, s: dict) -> str:
     return (f"{name:<14} {s['instances']:>5}  recall@0.5 {s['recall']:.3f}  mean IoU {s['mean_iou']:.3f}  "
             f"no box {s['no_box']:.3f}  box elsewhere {s['box_elsewhere']:.3f}  {s['median_s']:.3f} s")
@@ -67,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
     import torch
 
     from horyon.data.bop import BopDataset
+    from horyon.data.prompts import Prompts
     from horyon.io.images import atomic_write_text
     from horyon.localise.scoring import per_object, records_to_json, score_localiser, summarise
     from horyon.pipeline.registry import make_localiser
@@ -74,9 +56,9 @@ def run(args: argparse.Namespace) -> int:
     if args.threads > 0:
         torch.set_num_threads(args.threads)
     if args.json is not None and not args.json.parent.is_dir():
-        raise_input(f"--json {args.json}: folder {args.json.parent} does not exist")
+        raise HoryonInputError(f"--json {args.json}: folder {args.json.parent} does not exist")
     ds = BopDataset(args.dataset, split=args.split)
-    prompts = _prompt_table(args, ds)
+    prompts = Prompts.from_file(args.prompts) if args.prompts is not None else ds.prompt_table
     options: dict = {}
     if args.crop == "self":
         if args.localiser:

@@ -49,7 +49,6 @@ def run(args: argparse.Namespace) -> int:
 
     from horyon.data.bop import BopDataset
     from horyon.data.pairs import make_pairs, read_pairs
-    from horyon.data.prompts import Prompts
     from horyon.errors import HoryonInputError
     from horyon.pipeline import ViewHint, build_method
     from horyon.pipeline.pipeline import STAGES
@@ -65,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
     # load every view first: reading PNGs is not part of the pipeline's time
     views = {}
     oracle = args.crop == "oracle"
-    prompts = None if oracle else (getattr(ds, "prompt_table", None) or Prompts.from_dict(ds.prompts()))
+    prompts = None if oracle else ds.prompt_table
     for p in track(pairs, description="loading views"):
         for s, im, k in ((p.scene_a, p.im_a, p.inst_a), (p.scene_q, p.im_q, p.inst_q)):
             if (s, im, k) not in views:

@@ -33,7 +33,9 @@ class Prompts:
                 "pass --prompts FILE to use another)"
             )
         try:
-            data = json.loads(path.read_text())
+            data = json.loads(path.read_text(encoding="utf-8"))
+        except UnicodeDecodeError as exc:
+            raise HoryonInputError(f"prompts file {path} is not UTF-8 text: {exc}") from exc
         except json.JSONDecodeError as exc:
             raise HoryonInputError(f"prompts file {path} is not valid JSON: {exc}") from exc
         return cls.from_dict(data, source=str(path))

@@ -800,6 +800,7 @@ def _merge_shards(shard_dirs: list[Path], out: Path, overwrite: bool) -> dict:
         shards[i] = (d, n)
         configs.append((d, cfg))
     ref_dir, ref = configs[0]
+    # locations are stored relative to the shard's folder: make them absolute again
     ref = {k: (str((Path(ref_dir) / v).resolve()) if k in LOCATION_KEYS and isinstance(v, str) else v) for k, v in ref.items()}
     for d, cfg in configs[1:]:
         diff = _config_diff(_identity(ref, ("shard",)), _identity(cfg, ("shard",)))
@@ -809,7 +810,7 @@ def _merge_shards(shard_dirs: list[Path], out: Path, overwrite: bool) -> dict:
     if len(n) != 1 or sorted(shards) != list(range(next(iter(n)))):
         raise HoryonInputError(f"--merge needs shards 0..n-1 of one split, got {sorted(cfg['shard'] for _, cfg in configs)}")
     n = next(iter(n))
-    position = _pair_positions(ref, ref_dir)
+    position = _pair_positions(ref)
     rows: list[tuple[int, dict]] = []
     for i, (d, _) in sorted(shards.items()):
         for j, r in enumerate(read_per_pair(d / "per_pair.csv")):
@@ -836,9 +837,9 @@ def _merge_shards(shard_dirs: list[Path], out: Path, overwrite: bool) -> dict:
     return finalise(out, config, selection, names)
 
 
-def _pair_positions(config: dict, folder: Path) -> dict[int, int] | None:
+def _pair_positions(config: dict) -> dict[int, int] | None:
     """pair_id → position in the pair list, when the config's pairs file is here (same content)."""
-    path = folder / config["pairs"]  # stored relative to the run folder (an absolute path stays absolute)
+    path = Path(config["pairs"])
     if not path.is_file() or _sha256(path) != config["pairs_sha256"]:
         return None
     return {p.pair_id: k for k, p in enumerate(read_pairs(path))}

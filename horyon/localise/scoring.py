@@ -49,7 +49,7 @@ def evenly_spaced(ids: list[int], frames: int | None) -> list[int]:
 
 def score_localiser(
     localiser: Callable, ds: Any, prompt_for: Callable[[int], str], frames: int | None = None,
-    min_visib: float = 0.5, absent: bool = False, seed: int = 0, on_record: Callable | None = None,
+    min_visib: float = 0.5, absent: bool = False, seed: int = 0,
 ) -> list[LocalisationRecord]:
     """Records of ``localiser(frame, prompt, ViewHint())`` over ``ds`` (see the module doc).
 
@@ -85,10 +85,8 @@ def score_localiser(
                 seconds = time.perf_counter() - t0
                 returned = res.box_xywh is not None
                 iou = box_iou_xywh(res.box_xywh, gt_box) if returned and not absent else 0.0
-                record = LocalisationRecord(int(scene), int(im), int(inst.obj_id), prompt, iou, returned, float(res.score or 0.0), seconds)
-                out.append(record)
-                if on_record is not None:
-                    on_record(record)
+                out.append(LocalisationRecord(int(scene), int(im), int(inst.obj_id), prompt, iou, returned,
+                                              float(res.score or 0.0), seconds))
     return out
 
 

@@ -158,16 +158,13 @@ class SelfLocaliser:
         except (AttributeError, StopIteration):
             return torch.device("cpu")
 
-    def _image(self, rgb: np.ndarray) -> tuple[torch.Tensor, SquareCrop]:
-        H, W = rgb.shape[:2]
-        crop = full_crop((W, H), self.input_size)
-        image = torch.from_numpy(np.ascontiguousarray(crop.apply(rgb, "area")))
-        return image.permute(2, 0, 1)[None].float().div(255.0).to(self._device()), crop
-
     @torch.no_grad()
     def predict_mask(self, rgb: np.ndarray, prompt: str) -> tuple[np.ndarray, SquareCrop]:
         """Heat-map probabilities (M, M) float32 over the whole-image crop, and that crop."""
-        image, crop = self._image(rgb)
+        H, W = rgb.shape[:2]
+        crop = full_crop((W, H), self.input_size)
+        image = torch.from_numpy(np.ascontiguousarray(crop.apply(rgb, "area")))
+        image = image.permute(2, 0, 1)[None].float().div(255.0).to(self._device())
         if hasattr(self.model, "eval"):
             self.model.eval()
         logits = self.model(image, [prompt]).mask_logits

@@ -124,8 +124,9 @@ def write_head(path: str | Path, head: nn.Module, metadata: dict, overwrite: boo
     return path
 
 
-def read_checkpoint(path: str | Path) -> tuple[HoryonConfig, dict[str, torch.Tensor], dict[str, str]]:
-    """(config, head state dict, metadata) of a Horyon safetensors checkpoint."""
+def read_head(path: str | Path, weights: bool = True) -> tuple[dict[str, torch.Tensor], dict[str, str]]:
+    """(state dict, metadata) of a safetensors file written by :func:`write_head` (only the metadata,
+    and an empty state, when ``weights`` is False); no code runs."""
     from safetensors import SafetensorError
     from safetensors.torch import load_file, safe_open
 
@@ -135,9 +136,14 @@ def read_checkpoint(path: str | Path) -> tuple[HoryonConfig, dict[str, torch.Ten
     try:
         with safe_open(str(path), framework="pt") as f:
             meta = f.metadata() or {}
-        state = load_file(str(path))
+        return (load_file(str(path)) if weights else {}), meta
     except (SafetensorError, OSError, ValueError) as exc:
         raise HoryonInputError(f"checkpoint {path} is not a safetensors file: {exc}") from exc
+
+
+def read_checkpoint(path: str | Path) -> tuple[HoryonConfig, dict[str, torch.Tensor], dict[str, str]]:
+    """(config, head state dict, metadata) of a Horyon safetensors checkpoint."""
+    state, meta = read_head(path)
     if meta.get("format") != CHECKPOINT_FORMAT or "horyon_config" not in meta:
         raise HoryonInputError(f"checkpoint {path} is not a Horyon head checkpoint (format {meta.get('format')!r})")
     return HoryonConfig.from_dict(json.loads(meta["horyon_config"])), state, meta

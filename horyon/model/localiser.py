@@ -178,25 +178,16 @@ class LocaliserModel(nn.Module):
 
 def checkpoint_format(path: str | Path) -> str | None:
     """The ``format`` entry of a safetensors checkpoint's metadata (None when it has none)."""
-    from safetensors import SafetensorError
-    from safetensors.torch import safe_open
+    from horyon.model.horyon import read_head
 
-    try:
-        with safe_open(str(path), framework="pt") as f:
-            return (f.metadata() or {}).get("format")
-    except (SafetensorError, OSError, ValueError) as exc:
-        raise HoryonInputError(f"checkpoint {path} is not a safetensors file: {exc}") from exc
+    return read_head(path, weights=False)[1].get("format")
 
 
 def read_localiser_checkpoint(path: str | Path) -> tuple[LocaliserConfig, dict[str, torch.Tensor], dict[str, str]]:
     """(config, head state dict, metadata) of a localiser checkpoint."""
-    from safetensors.torch import load_file, safe_open
+    from horyon.model.horyon import read_head
 
-    path = Path(path)
-    if not path.is_file():
-        raise HoryonInputError(f"localiser checkpoint {path} does not exist")
-    if checkpoint_format(path) != CHECKPOINT_FORMAT:
-        raise HoryonInputError(f"{path} is not a horyon localiser checkpoint (format {checkpoint_format(path)!r})")
-    with safe_open(str(path), framework="pt") as f:
-        meta = f.metadata() or {}
-    return LocaliserConfig.from_dict(json.loads(meta["localiser_config"])), load_file(str(path)), meta
+    state, meta = read_head(path)
+    if meta.get("format") != CHECKPOINT_FORMAT:
+        raise HoryonInputError(f"{path} is not a horyon localiser checkpoint (format {meta.get('format')!r})")
+    return LocaliserConfig.from_dict(json.loads(meta["localiser_config"])), state, meta

@@ -140,7 +140,7 @@ def cached_views(path: Path, cfg: LocaliserTrainConfig, model: LocaliserModel, p
         d = torch.load(path, map_location="cpu", weights_only=True)
         targets = [ViewTargets(list(o), h, list(v)) for o, h, v in zip(d["obj_ids"], d["heat"], d["visib"])]
         prompts = {int(k): dict(v) for k, v in d["prompts"].items()}
-        return EncodedViews(*(d[k] for k in MAP_KEYS), targets, prompts, list(d["names"]))
+        return EncodedViews(*(d[k] for k in MAP_KEYS), targets, prompts)
     with torch.no_grad():
         views = encode_views([Path(p) for p in cfg.data], cfg.split, model, progress=progress)
     buf = io.BytesIO()
@@ -148,7 +148,6 @@ def cached_views(path: Path, cfg: LocaliserTrainConfig, model: LocaliserModel, p
         **{k: getattr(views, k) for k in MAP_KEYS},
         "obj_ids": [t.obj_ids for t in views.targets], "heat": [t.heat for t in views.targets],
         "visib": [t.visib for t in views.targets], "prompts": {str(k): v for k, v in views.prompts.items()},
-        "names": views.names,
     }, buf)
     atomic_write_bytes(path, buf.getvalue())
     return views
@@ -158,12 +157,11 @@ def score_views(model: LocaliserModel, root: Path, split: str, frames: int = 4) 
     """Validation on a synthetic dataset: recall@0.5 and mean IoU with standard prompts, and the
     share of "no box" answers for prompts of absent objects (``frames`` views per scene)."""
     from horyon.data.bop import BopDataset
-    from horyon.data.prompts import Prompts
     from horyon.localise.scoring import score_localiser, summarise
     from horyon.localise.self_localise import SelfLocaliser
 
     ds = BopDataset(root, split=split)
-    prompts = Prompts.from_dict(ds.prompts())
+    prompts = ds.prompt_table
     localiser = SelfLocaliser(model)
     present = summarise(score_localiser(localiser, ds, prompts.prompt_for, frames=frames))
     absent = summarise(score_localiser(localiser, ds, prompts.prompt_for, frames=frames, absent=True))

@@ -13,7 +13,7 @@ present object's misleading prompt (its wrong colour).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -47,7 +47,6 @@ class EncodedViews:
     cue4: torch.Tensor  # (N, n, S/4, S/4)
     targets: list[ViewTargets]
     prompts: dict[int, dict[str, str]]
-    names: list[str] = field(default_factory=list)  # "scene/im" per view
 
     def __len__(self) -> int:
         return len(self.targets)
@@ -96,7 +95,7 @@ def encode_views(
         raise HoryonInputError(f"no views found in {[str(r) for r in roots]} (split {split!r})")
     S, M = model.config.image_size, model.config.heat_size
     maps: dict[str, list[torch.Tensor]] = {k: [] for k in MAP_KEYS}
-    targets, names = [], []
+    targets = []
     bar = tqdm(total=len(views), desc="encoding views", unit="view", disable=not progress)
     for start in range(0, len(views), batch_size):
         chunk = views[start : start + batch_size]
@@ -111,14 +110,13 @@ def encode_views(
                 torch.from_numpy(np.stack(heat)).half() if heat else torch.zeros(0, M, M, dtype=torch.float16),
                 [float(ds.visible_fraction(s, im, i.inst)) for i in insts],
             ))
-            names.append(f"{s}/{im}")
         batch = torch.stack(images)
         enc = model.encoder.vision.features(batch, max_stride=16)
         for key, value in zip(MAP_KEYS, (enc[16], enc[8], enc[4], *colour_cues(batch))):
             maps[key].append(value.half())
         bar.update(len(chunk))
     bar.close()
-    return EncodedViews(*(torch.cat(maps[k]) for k in MAP_KEYS), targets, prompts, names)
+    return EncodedViews(*(torch.cat(maps[k]) for k in MAP_KEYS), targets, prompts)
 
 
 PROMPT_KINDS = ("standard", "no_name", "generic")
