@@ -8,8 +8,9 @@ import torch
 
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import full_crop
-from horyon.match.dense import HoryonCorrespondences, grid_to_crop_uv, match_dense_features, resample_mask_nearest
-from horyon.pipeline.stages import CropView
+from horyon.correspond.horyon import HoryonCorrespondences
+from horyon.match.dense import grid_to_crop_uv, match_dense_features, resample_mask_nearest
+from horyon.core.contracts import CropView
 from horyon.scene import Intrinsics, RGBDFrame
 
 
@@ -120,8 +121,8 @@ def test_stage_uses_oracle_masks_and_any_crop_size(stage) -> None:
 
 
 def test_no_checkpoint_is_a_clear_error(monkeypatch, tmp_path) -> None:
-    import horyon.model
+    import horyon.weights
 
-    monkeypatch.setattr(horyon.model, "PACKAGED_CHECKPOINT", tmp_path / "absent.safetensors")
+    monkeypatch.setattr(horyon.weights, "PACKAGED_CHECKPOINT", tmp_path / "absent.safetensors")
     with pytest.raises(HoryonInputError, match="checkpoint"):
         HoryonCorrespondences()

@@ -8,7 +8,7 @@ import pytest
 
 from horyon.geometry.crop import SquareCrop
 from horyon.match.sparse import mutual_nearest_matches, ratio_test_matches
-from horyon.pipeline.stages import CropView
+from horyon.core.contracts import CropView
 from horyon.scene import Intrinsics, RGBDFrame
 
 S = 192
@@ -55,7 +55,7 @@ def test_ratio_test_and_mnn_on_known_descriptors():
 
 
 def test_sift_matches_follow_the_shift():
-    from horyon.describe.sift import SiftCorrespondences
+    from horyon.correspond.sift import SiftCorrespondences
 
     m = SiftCorrespondences()(*views(), "x")
     assert len(m.uv_anchor) >= 30 and fraction_consistent(m, 1.5) > 0.9
@@ -65,15 +65,16 @@ def test_sift_matches_follow_the_shift():
 def test_xfeat_matches_follow_the_shift(matcher):
     if matcher == "lighterglue":
         pytest.importorskip("kornia")
-    from horyon.describe.xfeat import XFeatCorrespondences
+    from horyon.correspond.xfeat import XFeatCorrespondences
 
     m = XFeatCorrespondences(matcher=matcher, detection_threshold=0.05)(*views(), "x")  # confident keypoints only
     assert len(m.uv_anchor) >= 30 and fraction_consistent(m, 3.0) > 0.7  # XFeat keypoints jitter by 1-2 px
 
 
 def test_keypoints_are_restricted_to_the_mask_and_network_is_cached():
-    from horyon.describe.sift import SiftCorrespondences
-    from horyon.describe.xfeat import XFeatCorrespondences, load_xfeat
+    from horyon.correspond.sift import SiftCorrespondences
+    from horyon.correspond.xfeat import XFeatCorrespondences
+    from horyon.weights.xfeat import load_xfeat
 
     mask = np.zeros((S, S), bool)
     mask[:, : S // 2] = True
@@ -84,7 +85,7 @@ def test_keypoints_are_restricted_to_the_mask_and_network_is_cached():
 
 
 def test_unknown_xfeat_matcher():
-    from horyon.describe.xfeat import XFeatCorrespondences
+    from horyon.correspond.xfeat import XFeatCorrespondences
     from horyon.errors import HoryonInputError
 
     with pytest.raises(HoryonInputError, match="matcher"):

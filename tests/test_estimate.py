@@ -69,7 +69,7 @@ def cli(files: dict[str, Path], *extra: str, anchor_depth: str = "depth", query_
 
 def test_estimate_pose_identity_on_identical_views():
     f = frame(texture())
-    est = horyon.estimate_pose(f, f, "noise", method="sift", crop="none", crop_size_px=128)
+    est = horyon.estimate_pose(f, f, "noise", config=horyon.pipeline_config("sift", "none", overrides=["crop.size_px=128"]))
     assert est.success, est.reason
     np.testing.assert_allclose(est.transform, np.eye(4), atol=1e-6)
     assert est.n_inliers >= 20 and est.boxes == ((0.0, 0.0, W, H), (0.0, 0.0, W, H))
@@ -92,11 +92,12 @@ def test_estimate_pose_identity_on_identical_views():
 def test_estimate_pose_bad_inputs(kwargs, message):
     f = frame(texture())
     with pytest.raises(HoryonInputError, match=message):
-        horyon.estimate_pose(f, f, "noise", **{"method": "sift", **kwargs})
+        config = {k: kwargs.pop(k) for k in ("method", "crop") if k in kwargs}
+        horyon.estimate_pose(f, f, "noise", **kwargs, config=horyon.pipeline_config(**{"method": "sift", **config}))
 
 
 def test_estimate_pose_too_few_matches_is_a_failure_not_an_error():
-    est = horyon.estimate_pose(frame(np.zeros((H, W, 3), np.uint8)), frame(texture()), "x", method="sift", crop="none")
+    est = horyon.estimate_pose(frame(np.zeros((H, W, 3), np.uint8)), frame(texture()), "x", config=horyon.pipeline_config("sift", "none"))
     assert not est.success and "too few matches" in est.reason
 
 
@@ -129,7 +130,9 @@ def test_cli_success_writes_result_and_refuses_to_overwrite(files, tmp_path, cap
         ((), {"anchor_depth": "small_depth"}, "must have the same size"),
         ((), {"query_rgb": "missing"}, "file not found"),
         (("--model-mesh", "x.ply"), {}, "needs --anchor-pose"),
-        (("--matcher", "lighterglue"), {}, "--matcher is an option of --method xfeat"),
+        (("--set", "correspondences.matcher=lighterglue"), {}, "unknown key correspondences.matcher; valid keys: correspondences.method, correspondences.ratio"),
+        (("--set", "registration.max_seeds=many"), {}, "registration.max_seeds: expected a number"),
+        (("--checkpoint", "x.safetensors"), {}, "--checkpoint is used with --method horyon"),
         (("--mask", "predicted"), {}, "predicts masks"),
     ],
 )
@@ -163,7 +166,8 @@ def test_cli_masks_set_crop_and_mask_modes(files, tmp_path):
 
 
 def test_default_crop_is_the_offline_localiser_unless_both_views_are_known():
-    from horyon.pipeline import ViewHint, default_crop
+    from horyon.pipeline import ViewHint
+    from horyon.pipeline import auto_crop as default_crop
 
     box, mask = (1, 2, 3, 4), np.ones((H, W), bool)
     assert default_crop(ViewHint(), ViewHint()) == "self"
@@ -174,7 +178,7 @@ def test_default_crop_is_the_offline_localiser_unless_both_views_are_known():
 def test_cli_without_boxes_localises_and_says_so(files, tmp_path, capsys, monkeypatch):
     """No box: ``--crop self`` by default; a view with a mask keeps its mask's box (the half-known case)."""
     import horyon.localise.self_localise as self_localise
-    from horyon.pipeline.stages import Localisation
+    from horyon.core.contracts import Localisation
 
     seen = []
 
@@ -213,7 +217,7 @@ def lmo_pair(root: Path, im_a: int, im_q: int, obj_id: int):
 
 
 def test_estimate_on_lmo_files_matches_the_evaluation_path_and_gt(lmo_s2_root, tmp_path):
-    from horyon.pipeline import ViewHint, build_method
+    from horyon.pipeline import PoseEstimator, ViewHint, pipeline_config
 
     ds, sid, ia, iq = lmo_pair(lmo_s2_root, 3, 102, 5)  # watering can
     scene = lmo_s2_root / "test" / f"{sid:06d}"
@@ -234,7 +238,7 @@ def test_estimate_on_lmo_files_matches_the_evaluation_path_and_gt(lmo_s2_root, t
     T_cli = np.array(json.loads(out.read_text())["T_a2q_m"])
 
     # the evaluation path: dataset reader + oracle crop and mask
-    pipe = build_method("xfeat", crop="oracle", mask="oracle")
+    pipe = PoseEstimator(pipeline_config("xfeat", crop="oracle", mask="oracle"))
     hint = lambda i: ViewHint(mask=ds.mask(sid, i.im_id, i.inst))  # noqa: E731
     est = pipe.estimate(ds.frame(sid, 3), ds.frame(sid, 102), "white watering can", hint(ia), hint(iq))
     np.testing.assert_allclose(T_cli, est.transform, atol=1e-9)

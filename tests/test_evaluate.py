@@ -22,7 +22,7 @@ from horyon.errors import HoryonInputError
 from horyon.evaluate.runner import EvalOptions, merge_shards, read_per_pair, run_evaluation, write_predictions
 from horyon.evaluate.sanity import gt_a2q_mm
 from horyon.geometry.pose import invert_pose
-from horyon.pipeline.api import PoseEstimate
+from horyon.core.contracts import PoseEstimate
 
 PROMPT_TO_OBJ = {v["standard"]: int(k) for k, v in TINY_PROMPTS.items()}
 
@@ -259,7 +259,9 @@ def test_external_poses(tiny, tmp_path: Path) -> None:
 def test_unknown_method_is_a_clear_error(tiny, tmp_path: Path) -> None:
     root, pairs = tiny
     args = ["evaluate", "--dataset", str(root), "--split", "train_pbr", "--pairs", str(pairs), "--no-progress"]
-    assert main(args + ["--method", "nonesuch", "--out", str(tmp_path / "o")]) == 2
+    with pytest.raises(SystemExit) as exc:  # argparse: the choices come from the method registry
+        main(args + ["--method", "nonesuch", "--out", str(tmp_path / "o")])
+    assert exc.value.code == 2
     assert not (tmp_path / "o" / "per_pair.csv").exists()
 
 

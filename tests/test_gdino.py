@@ -12,12 +12,12 @@ import torch
 transformers = pytest.importorskip("transformers")
 
 from horyon.geometry.crop import square_crop_from_box  # noqa: E402
-from horyon.localise import hub  # noqa: E402
+from horyon.weights import gdino as hub  # noqa: E402
 from horyon.localise.gdino import GroundingDinoLocaliser, boxes_to_full_image  # noqa: E402
 from horyon.model.config import HoryonConfig  # noqa: E402
 from horyon.model.encoders import build_encoder  # noqa: E402
 from horyon.model.encoders.gdino import GDinoEncoder, normalise_prompt, offline_bert_tokenizer  # noqa: E402
-from horyon.pipeline.api import ViewHint  # noqa: E402
+from horyon.core.contracts import ViewHint  # noqa: E402
 from horyon.scene import Intrinsics, RGBDFrame  # noqa: E402
 
 # A tiny GroundingDINO: Swin with 8 channels and one block per stage, a 1-layer 16-d BERT.
@@ -161,7 +161,7 @@ def test_encoder_and_detector_share_one_load(tiny_folder):
     enc = build_encoder(HoryonConfig(family="gdino", crop_size=64, gdino_name_or_path=str(tiny_folder)))
     assert enc.swin is loaded.detector.model.backbone.conv_encoder.model
     assert enc.tokenizer is loaded.processor.tokenizer
-    loc = GroundingDinoLocaliser(str(tiny_folder))
+    loc = GroundingDinoLocaliser(detector=str(tiny_folder))
     assert loc.loaded is loaded
 
 
@@ -179,7 +179,7 @@ def test_tiny_detector_matches_official_post_processing(tiny_folder):
     loaded = hub.load_grounding_dino(tiny_folder)
     rng = np.random.default_rng(0)
     rgb = rng.integers(0, 255, (480, 640, 3), dtype=np.uint8)
-    loc = GroundingDinoLocaliser(loaded, box_threshold=0.0, text_threshold=0.0)
+    loc = GroundingDinoLocaliser(loaded=loaded, box_threshold=0.0, text_threshold=0.0)
     dets = loc.detect(rgb, "Red Mug")
     inputs = loaded.processor(images=rgb, text="red mug.", return_tensors="pt")
     with torch.no_grad():
@@ -195,7 +195,7 @@ def test_tiny_detector_matches_official_post_processing(tiny_folder):
     assert len(dets) == int(keep.sum()) > 0
     np.testing.assert_allclose([d.box_xyxy for d in dets], ref_boxes[keep][order].numpy(), atol=1e-3)
     np.testing.assert_allclose([d.score for d in dets], ref["scores"][keep][order].numpy(), atol=1e-6)
-    loc_strict = GroundingDinoLocaliser(loaded, box_threshold=0.5, text_threshold=0.0)
+    loc_strict = GroundingDinoLocaliser(loaded=loaded, box_threshold=0.5, text_threshold=0.0)
     assert all(d.score > 0.5 for d in loc_strict.detect(rgb, "red mug"))
 
 
@@ -222,7 +222,8 @@ class ForgedDetector(torch.nn.Module):
 def forged_localiser(tiny_folder, probs, boxes, **kw) -> tuple[GroundingDinoLocaliser, ForgedDetector]:
     processor = hub.load_grounding_dino(tiny_folder).processor
     fake = ForgedDetector(probs, boxes)
-    return GroundingDinoLocaliser(hub.GroundingDino(fake, processor, source="forged"), **kw), fake
+    cache_dir = kw.pop("cache_dir", None)
+    return GroundingDinoLocaliser(loaded=hub.GroundingDino(fake, processor, source="forged"), cache_dir=cache_dir, **kw), fake
 
 
 # Tokens of "red mug.": [CLS] red mug . [SEP]
@@ -303,9 +304,10 @@ def test_threshold_options_are_validated(tiny_folder):
 
 
 def test_registry_builds_the_localiser_from_a_folder(tiny_folder, tmp_path):
+    from horyon.localise.config import GdinoConfig
     from horyon.pipeline.registry import make_localiser
 
-    loc = make_localiser("gdino", detector=str(tiny_folder), box_threshold=0.0, text_threshold=0.0, cache_dir=tmp_path)
+    loc = make_localiser("gdino", GdinoConfig(detector=str(tiny_folder), box_threshold=0.0, text_threshold=0.0), cache_dir=tmp_path)
     assert isinstance(loc, GroundingDinoLocaliser) and loc.loaded is hub.load_grounding_dino(tiny_folder)
     rng = np.random.default_rng(1)
     result = loc(make_frame(rng.integers(0, 255, (120, 160, 3), dtype=np.uint8)), "blue bowl", ViewHint())

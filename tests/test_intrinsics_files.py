@@ -80,7 +80,7 @@ def test_a_pose_on_a_handful_of_inliers_is_flagged_low_confidence():
     """Issue 19, item 3: 7 inliers of 7,846 is reported as low confidence (the result JSON says so too)."""
     import numpy as np
 
-    from horyon.pipeline.api import LOW_CONFIDENCE_INLIERS, PoseEstimate
+    from horyon.core.contracts import LOW_CONFIDENCE_INLIERS, PoseEstimate
 
     assert PoseEstimate(np.eye(4), True, n_matches=7846, n_inliers=7).low_confidence
     assert not PoseEstimate(np.eye(4), True, n_matches=6022, n_inliers=121).low_confidence  # the demo: 2 %, fine

@@ -82,7 +82,7 @@ def test_a_pickle_that_would_run_code_is_refused(tmp_path):
 
 
 def _predictions(tmp_path, rows):
-    from horyon.evaluate.runner import PRED_HEADER
+    from horyon.evaluate.predictions import PRED_HEADER
 
     path = tmp_path / "pred.csv"
     path.write_text(",".join(PRED_HEADER) + "\n" + "".join(",".join(str(v) for v in r) + "\n" for r in rows))
@@ -101,14 +101,14 @@ def _predictions(tmp_path, rows):
 def test_evaluate_poses_refuses_what_is_not_a_rotation(tmp_path, R, message):
     """Issue 19, item 4: ``evaluate --poses`` checks every row."""
     from horyon.errors import HoryonInputError
-    from horyon.evaluate.runner import read_predictions
+    from horyon.evaluate.predictions import read_predictions
 
     with pytest.raises(HoryonInputError, match=f"line 2 \\(pair 7\\).*{message}"):
         read_predictions(_predictions(tmp_path, [[7, *R, 10.0, 20.0, 400.0]]))
 
 
 def test_evaluate_poses_warns_on_metres_and_keeps_lm_o_rotations(tmp_path):
-    from horyon.evaluate.runner import read_predictions
+    from horyon.evaluate.predictions import read_predictions
 
     slightly_off = [1.005, 0, 0, 0, 1, 0, 0, 0, 1]  # as non-orthonormal as stored LM-O rotations get
     with pytest.warns(UserWarning, match="below 10 mm"):
@@ -181,7 +181,7 @@ def test_one_run_per_folder_and_overwrite_only_in_our_folders(tmp_path):
     """Issue 19, items 7 and 8."""
     from horyon.errors import HoryonInputError
     from horyon.evaluate.run_lock import LOCK_NAME, run_folder_lock
-    from horyon.evaluate.runner import _prepare_outdir
+    from horyon.evaluate.run_folder import prepare_outdir
 
     out = tmp_path / "run"
     with run_folder_lock(out):
@@ -204,36 +204,36 @@ def test_one_run_per_folder_and_overwrite_only_in_our_folders(tmp_path):
     (foreign / "config.json").write_text('{"camera": "mine"}')
     config = {"pairs_sha256": "x", "crop": "oracle", "mask": "oracle", "score_settings": {}}
     with pytest.raises(HoryonInputError, match="not a horyon evaluation folder"):
-        _prepare_outdir(foreign, config, overwrite=True)
+        prepare_outdir(foreign, config, overwrite=True)
     assert (foreign / "viz" / "holiday.jpg").is_file()
     ours = tmp_path / "ours"
-    _prepare_outdir(ours, config, overwrite=False)
+    prepare_outdir(ours, config, overwrite=False)
     (ours / "viz").mkdir()
-    _prepare_outdir(ours, {**config, "crop": "self"}, overwrite=True)  # our folder: replaced
+    prepare_outdir(ours, {**config, "crop": "self"}, overwrite=True)  # our folder: replaced
     assert not (ours / "viz").exists() and json.loads((ours / "config.json").read_text())["crop"] == "self"
 
 
 def test_resume_with_other_weights_behind_the_same_path_is_refused(tmp_path):
     """Issue 19, item 5: config.json records the weights' content hash and the package version."""
     from horyon.errors import HoryonInputError
-    from horyon.evaluate.runner import _prepare_outdir, _weights_sha256
+    from horyon.evaluate.run_folder import prepare_outdir, weights_sha256
 
     ckpt = tmp_path / "head.safetensors"
     ckpt.write_bytes(b"model A")
     base = {"pairs_sha256": "x", "crop": "oracle", "mask": "oracle", "score_settings": {}, "checkpoint": str(ckpt),
             "horyon_version": "0.1.0"}
     out = tmp_path / "run"
-    _prepare_outdir(out, {**base, "checkpoint_sha256": _weights_sha256(str(ckpt), "horyon")}, overwrite=False)
+    prepare_outdir(out, {**base, "checkpoint_sha256": weights_sha256(str(ckpt), "horyon")}, overwrite=False)
     ckpt.write_bytes(b"model B")  # the file was swapped between the runs
     with pytest.raises(HoryonInputError, match="differs in: checkpoint_sha256"):
-        _prepare_outdir(out, {**base, "checkpoint_sha256": _weights_sha256(str(ckpt), "horyon")}, overwrite=False)
-    assert _weights_sha256(None, "horyon") is not None and _weights_sha256(None, "localiser") is not None  # packaged
+        prepare_outdir(out, {**base, "checkpoint_sha256": weights_sha256(str(ckpt), "horyon")}, overwrite=False)
+    assert weights_sha256(None, "horyon") is not None and weights_sha256(None, "localiser") is not None  # packaged
 
 
 def test_a_repeated_header_in_per_pair_csv_is_not_a_row(tmp_path):
     """Issue 19, item 14: a per_pair.csv with a second header line (two files joined) resumes."""
     from horyon.errors import HoryonInputError
-    from horyon.evaluate.runner import PER_PAIR_HEADER, read_per_pair
+    from horyon.evaluate.records import PER_PAIR_HEADER, read_per_pair
 
     header = ",".join(PER_PAIR_HEADER)
     row = ",".join(["3", *["0"] * (len(PER_PAIR_HEADER) - 1)])
@@ -247,14 +247,14 @@ def test_a_repeated_header_in_per_pair_csv_is_not_a_row(tmp_path):
 
 def test_results_name_no_absolute_local_path(tmp_path):
     """Issue 19, item 10: locations in config.json / results.json are relative to the run folder."""
-    from horyon.evaluate.runner import LOCATION_KEYS, _prepare_outdir, portable_locations
+    from horyon.evaluate.run_folder import LOCATION_KEYS, portable_locations, prepare_outdir
 
     out = tmp_path / "runs" / "a"
     config = {"pairs_sha256": "x", "crop": "oracle", "mask": "oracle", "score_settings": {},
               "dataset": str(tmp_path / "data" / "lmo"), "pairs": str(tmp_path / "runs" / "pairs.csv"),
               "poses": None, "prompts": str(tmp_path / "data" / "lmo" / "prompts.json"), "method": "xfeat"}
     assert portable_locations(config, out)["pairs"] == "../pairs.csv"
-    _prepare_outdir(out, config, overwrite=False)
+    prepare_outdir(out, config, overwrite=False)
     stored = json.loads((out / "config.json").read_text())
     assert stored["dataset"] == "../../data/lmo" and stored["poses"] is None
     assert not any(str(tmp_path) in str(stored[k]) for k in LOCATION_KEYS)

@@ -7,7 +7,8 @@ import pytest
 pytest.importorskip("transformers")
 
 from horyon.errors import HoryonInputError  # noqa: E402
-from horyon.localise import hub  # noqa: E402
+from horyon.weights import gdino as hub  # noqa: E402
+from horyon.localise.config import GdinoConfig  # noqa: E402
 from horyon.pipeline.registry import make_localiser  # noqa: E402
 
 HOW = "huggingface-cli download"
@@ -75,7 +76,7 @@ def test_hub_unreachable(monkeypatch):
 def test_localiser_factory_reports_missing_weights(monkeypatch):
     monkeypatch.setenv("HF_HUB_OFFLINE", "1")
     with pytest.raises(HoryonInputError, match=HOW):
-        make_localiser("gdino", detector="horyon-tests/no-such-gdino")
+        make_localiser("gdino", GdinoConfig(detector="horyon-tests/no-such-gdino"))
 
 
 @pytest.mark.parametrize(

@@ -12,7 +12,7 @@ from horyon.data.bop import BopDataset
 from horyon.data.prompts import Prompts
 from horyon.geometry.crop import box_from_mask
 from horyon.localise.scoring import box_iou_xywh, evenly_spaced, per_object, score_localiser, summarise
-from horyon.pipeline.stages import Localisation
+from horyon.core.contracts import Localisation
 
 DEMO = Path(__file__).resolve().parents[1] / "horyon" / "assets" / "demo"
 
@@ -91,7 +91,7 @@ def test_absent_mode_asks_for_objects_not_in_the_image(demo, monkeypatch):
 
 def test_bench_localise_json_report(tmp_path, demo):
     """``horyon bench localise`` end to end on the demo set with the packaged localiser."""
-    from horyon.localise.self_localise import default_localiser_path
+    from horyon.weights import default_localiser_path
 
     if default_localiser_path() is None:
         pytest.skip("no packaged localiser in this install")

@@ -12,7 +12,8 @@ import torch
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import full_crop
 from horyon.localise.self_localise import SelfLocaliser, mask_box_to_full, peak_component
-from horyon.pipeline.api import ViewHint
+from horyon.core.contracts import ViewHint
+from horyon.localise.config import SelfLocaliserConfig
 from horyon.pipeline.registry import make_localiser
 from horyon.scene import Intrinsics, RGBDFrame
 
@@ -107,9 +108,9 @@ def test_min_confidence_option():
 
 def test_missing_checkpoint_is_an_input_error(tmp_path, monkeypatch):
     with pytest.raises(HoryonInputError, match="checkpoint"):
-        make_localiser("self", model=tmp_path / "missing.safetensors")
+        make_localiser("self", SelfLocaliserConfig(checkpoint=str(tmp_path / "missing.safetensors")))
     with pytest.raises(HoryonInputError, match="checkpoint"):
-        make_localiser("self", checkpoint=str(tmp_path / "missing.safetensors"), cache_dir=str(tmp_path))
+        make_localiser("self", SelfLocaliserConfig(checkpoint=str(tmp_path / "missing.safetensors")), cache_dir=str(tmp_path))
     with pytest.raises(HoryonInputError, match="not both"):
         SelfLocaliser(MaskModel(logits_with()), checkpoint="a.safetensors")
     import horyon.localise.self_localise as self_localise
@@ -178,9 +179,9 @@ def test_tiny_localiser_end_to_end(tmp_path):
     if result.box_xywh is not None:
         assert result.box_xywh == pytest.approx(mask_box_to_full(box_cells, 16, crop, (160, 120)))
     path = model.save(tmp_path / "loc.safetensors")
-    from_file = make_localiser("self", model=str(path), min_confidence=0.01)
+    from_file = make_localiser("self", SelfLocaliserConfig(checkpoint=str(path), min_confidence=0.01))
     assert from_file(frame, "red mug", ViewHint()) == result
-    assert make_localiser("self", model=path).model is from_file.model  # loaded once per process
+    assert make_localiser("self", SelfLocaliserConfig(checkpoint=path)).model is from_file.model  # loaded once per process
 
 
 @pytest.mark.slow
@@ -189,6 +190,6 @@ def test_lite_model_from_checkpoint(tmp_path):
     frame = lite_frame()
     expected = SelfLocaliser(model)(frame, "red mug", ViewHint())
     path = model.save(tmp_path / "lite.safetensors")
-    from_file = make_localiser("self", model=str(path))
+    from_file = make_localiser("self", SelfLocaliserConfig(checkpoint=str(path)))
     assert from_file(frame, "red mug", ViewHint()) == expected
-    assert make_localiser("self", model=path).model is from_file.model  # loaded once per process
+    assert make_localiser("self", SelfLocaliserConfig(checkpoint=str(path))).model is from_file.model  # loaded once per process

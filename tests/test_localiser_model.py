@@ -92,7 +92,8 @@ def two_can_scene(seed: int):
 
 @pytest.fixture(scope="module")
 def shipped():
-    from horyon.localise.self_localise import SelfLocaliser, default_localiser_path
+    from horyon.localise.self_localise import SelfLocaliser
+    from horyon.weights import default_localiser_path
 
     if default_localiser_path() is None:
         pytest.skip("no packaged localiser in this install")
@@ -118,7 +119,7 @@ def test_prompt_picks_the_right_one_of_two_same_shaped_objects(shipped):
     from horyon.geometry.crop import box_from_mask
     from horyon.localise.scoring import box_iou_xywh
     from horyon.localise.self_localise import SelfLocaliser
-    from horyon.pipeline.api import ViewHint
+    from horyon.core.contracts import ViewHint
 
     loc = SelfLocaliser(shipped.model, min_confidence=0.3)
     right = wrong = asked = 0
@@ -138,7 +139,7 @@ def test_prompt_picks_the_right_one_of_two_same_shaped_objects(shipped):
 
 
 def test_prompt_of_an_absent_object_is_not_found(shipped):
-    from horyon.pipeline.api import ViewHint
+    from horyon.core.contracts import ViewHint
 
     frame = _frame(two_can_scene(3))
     result = shipped(frame, "yellow plastic traffic cone", ViewHint())

@@ -1,6 +1,7 @@
 import torch
 
-from horyon.model import default_checkpoint_path, load_model
+from horyon.model import load_model
+from horyon.weights import default_checkpoint_path
 
 
 def test_packaged_checkpoint_loads_without_a_path():
@@ -42,7 +43,8 @@ def test_packaged_localiser_loads_and_is_the_recipe_of_configs_localiser_yaml():
     import json
     from pathlib import Path
 
-    from horyon.localise.self_localise import default_localiser_path, load_localiser_model
+    from horyon.localise.self_localise import load_localiser_model
+    from horyon.weights import default_localiser_path
     from horyon.model.localiser import read_localiser_checkpoint
     from horyon.train.localiser import LocaliserTrainConfig, load_localiser_config
 

@@ -7,9 +7,9 @@ import pytest
 
 from horyon.errors import HoryonInputError
 from horyon.geometry.camera import backproject_pixels
-from horyon.pipeline import PipelineConfig, PosePipeline, ViewHint, available_methods, build_method
+from horyon.pipeline import PoseEstimator, ViewHint, available_methods, pipeline_config
 from horyon.pipeline.lift import crop_mask_to_full, crop_uv_to_full_pixels
-from horyon.pipeline.stages import CropMatches, CropView
+from horyon.core.contracts import CropMatches, CropView
 from horyon.scene import Intrinsics, RGBDFrame
 
 W, H = 160, 120
@@ -52,10 +52,10 @@ class MarkerMatches:
         return CropMatches(self.locate(anchor), self.locate(query), np.ones(len(COLOURS)), mask_anchor=ma, mask_query=mq)
 
 
-def make_pipeline(stage, **cfg) -> PosePipeline:
-    cfg.setdefault("registration", "kabsch")
-    cfg.setdefault("min_matches", 3)
-    return PosePipeline(PipelineConfig(correspondences="markers", **cfg), correspondences=stage)
+def make_pipeline(stage, crop="oracle", mask="oracle", crop_size_px=None, registration="kabsch", min_matches=3) -> PoseEstimator:
+    overrides = [f"registration.method={registration}", f"min_matches={min_matches}"]
+    overrides += [f"crop.size_px={crop_size_px}"] if crop_size_px else []
+    return PoseEstimator(pipeline_config("sift", crop, mask, overrides), correspondences=stage)
 
 
 def hints(box_a=(36, 26, 30, 34), box_q=(96, 52, 40, 52)):
@@ -166,21 +166,21 @@ def test_crop_none_uses_the_whole_image():
 def test_registry_and_bad_modes():
     assert {"sift", "xfeat", "horyon"} <= set(available_methods())
     with pytest.raises(HoryonInputError, match="unknown method"):
-        build_method("nope")
+        pipeline_config("nope")
     with pytest.raises(HoryonInputError, match="unknown crop mode"):
-        build_method("sift", crop="nope")
-    with pytest.raises(HoryonInputError, match="unknown mask mode"):
-        build_method("sift", mask="nope")
+        pipeline_config("sift", crop="nope")
+    with pytest.raises(HoryonInputError, match="mask: expected one of"):
+        pipeline_config("sift", mask="nope")
     with pytest.raises(HoryonInputError, match="predicts masks"):
-        build_method("sift", mask="predicted")
-    pipe = build_method("sift", crop="none", mask="none", ratio=0.7, crop_size_px=128)
-    assert pipe.config.crop_size_px == 128 and pipe.correspondences.ratio == 0.7
+        PoseEstimator(pipeline_config("sift", mask="predicted"))
+    pipe = PoseEstimator(pipeline_config("sift", "none", "none", ["correspondences.ratio=0.7", "crop.size_px=128"]))
+    assert pipe.crop_size_px == 128 and pipe.correspondences.ratio == 0.7
 
 
 def test_registering_a_new_localiser_by_name():
     from horyon.pipeline import register_localiser
     from horyon.pipeline.registry import LOCALISERS
-    from horyon.pipeline.stages import Localisation
+    from horyon.core.contracts import Localisation
 
     class Fixed:
         name = "fixed"
@@ -191,7 +191,7 @@ def test_registering_a_new_localiser_by_name():
     register_localiser("fixed-test", Fixed)
     try:
         stage = MarkerMatches()
-        pipe = PosePipeline(PipelineConfig(correspondences="m", crop="fixed-test", mask="none", registration="kabsch"), correspondences=stage)
+        pipe = PoseEstimator(pipeline_config("sift", "fixed-test", "none", ["registration.method=kabsch"]), correspondences=stage)
         est = pipe.estimate(marker_frame(MARKERS_A, name="a"), marker_frame(MARKERS_Q, name="q"), "dots")
         np.testing.assert_array_equal(est.matches_query_uv, MARKERS_Q)
     finally:
@@ -207,7 +207,7 @@ def test_stage_crop_size_becomes_the_default_crop_size():
 
     register_correspondences("native-test", Native)
     try:
-        assert build_method("native-test", mask="none").config.crop_size_px == 96
-        assert build_method("native-test", mask="none", crop_size_px=64).config.crop_size_px == 64
+        assert PoseEstimator(pipeline_config("native-test", mask="none")).crop_size_px == 96
+        assert PoseEstimator(pipeline_config("native-test", mask="none", overrides=["crop.size_px=64"])).crop_size_px == 64
     finally:
         CORRESPONDENCES.pop("native-test")

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 
 from horyon.geometry.pose import make_pose
-from horyon.pipeline.api import PoseEstimate
+from horyon.core.contracts import PoseEstimate
 from horyon.render.raycast import Mesh
 from horyon.scene import Intrinsics, RGBDFrame
 from horyon.viz import pose_overlay, save_pair_pictures

@@ -51,7 +51,8 @@ def run(args: argparse.Namespace) -> int:
     from horyon.data.prompts import Prompts
     from horyon.io.images import atomic_write_text
     from horyon.localise.scoring import per_object, records_to_json, score_localiser, summarise
-    from horyon.pipeline.registry import make_localiser
+    from horyon.core.config import with_overrides
+    from horyon.pipeline.registry import localiser_options_type, make_localiser
 
     if args.threads > 0:
         torch.set_num_threads(args.threads)
@@ -59,15 +60,15 @@ def run(args: argparse.Namespace) -> int:
         raise HoryonInputError(f"--json {args.json}: folder {args.json.parent} does not exist")
     ds = BopDataset(args.dataset, split=args.split)
     prompts = Prompts.from_file(args.prompts) if args.prompts is not None else ds.prompt_table
-    options: dict = {}
+    values: dict = {}
     if args.crop == "self":
-        if args.localiser:
-            options["model"] = args.localiser
-        if args.min_confidence is not None:
-            options["min_confidence"] = args.min_confidence
+        values = {"checkpoint": args.localiser, "min_confidence": args.min_confidence}
     elif args.detector:
-        options["detector"] = args.detector
-    localiser = make_localiser(args.crop, **options)
+        values = {"detector": args.detector}
+    if args.crop != "self" and (args.localiser or args.min_confidence is not None):
+        raise HoryonInputError("--localiser and --min-confidence are used with --crop self")
+    options = with_overrides(localiser_options_type(args.crop)(), {k: v for k, v in values.items() if v is not None}, "--crop " + args.crop)
+    localiser = make_localiser(args.crop, options)
     records = score_localiser(
         localiser, ds, lambda obj: prompts.prompt_for(obj, args.prompt_type), frames=args.frames,
         min_visib=args.min_visib, absent=args.absent,

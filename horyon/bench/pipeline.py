@@ -14,30 +14,32 @@ import statistics
 import time
 from pathlib import Path
 
+from horyon.pipeline.arguments import add_overrides_and_device, check_device
+
 NAME = "pipeline"
 HELP = "median seconds per anchor/query pair for each method and stage (oracle crop + mask, or --crop self)"
 TARGET_S = {("xfeat", "oracle"): 0.2, ("horyon", "self"): 1.0}  # seconds per pair
 VARIANTS = {
-    "sift": ("sift", {}),
-    "xfeat": ("xfeat", {}),
-    "xfeat-lighterglue": ("xfeat", {"matcher": "lighterglue"}),
-    "horyon": ("horyon", {}),  # the shipped checkpoint with the default matching and registration
+    "sift": ("sift", []),
+    "xfeat": ("xfeat", []),
+    "xfeat-lighterglue": ("xfeat", ["correspondences.matcher=lighterglue"]),
+    "horyon": ("horyon", []),  # the shipped checkpoint with the default matching and registration
     # the paper's matching rule (anchor -> query, C = 2000) and the former 32 SC² seeds (docs/MODEL_CARD.md)
-    "horyon-paper-rule": ("horyon", {"max_matches": 2000, "both_directions": False,
-                                     "registration_options": {"max_seeds": 32}}),
+    "horyon-paper-rule": ("horyon", ["correspondences.max_matches=2000", "correspondences.both_directions=false",
+                                     "registration.max_seeds=32"]),
 }
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dataset", default="../shared/data/lmo-s2", help="BOP dataset folder (default ../shared/data/lmo-s2)")
+    p.add_argument("--dataset", required=True, help="BOP dataset folder")
     p.add_argument("--pairs", type=Path, help="pair list CSV (horyon pairs); default: draw --n pairs with seed 0")
     p.add_argument("--n", type=int, default=40, help="pairs timed per method (default 40)")
     p.add_argument("--warmup", type=int, default=3, help="untimed pairs first (model loading, caches)")
     p.add_argument("--methods", default="sift,xfeat,xfeat-lighterglue,horyon", help=f"comma list of {sorted(VARIANTS)}")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: on a shared 2-core machine 2 threads oversubscribe)")
-    p.add_argument("--crop-size", type=int, help="crop side in pixels (default: the method's)")
     p.add_argument("--crop", choices=["oracle", "self"], default="oracle",
                    help="oracle crop + mask (default), or the offline localiser with predicted masks")
+    add_overrides_and_device(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -50,13 +52,14 @@ def run(args: argparse.Namespace) -> int:
     from horyon.data.bop import BopDataset
     from horyon.data.pairs import make_pairs, read_pairs
     from horyon.errors import HoryonInputError
-    from horyon.pipeline import ViewHint, build_method
+    from horyon.pipeline import PoseEstimator, ViewHint, pipeline_config
     from horyon.pipeline.pipeline import STAGES
 
     methods = [m.strip() for m in args.methods.split(",") if m.strip()]
     unknown = [m for m in methods if m not in VARIANTS]
     if unknown:
         raise HoryonInputError(f"--methods: unknown {unknown}; expected some of {sorted(VARIANTS)}")
+    check_device(args.device)
     torch.set_num_threads(args.threads)
     ds = BopDataset(args.dataset)
     pairs = read_pairs(args.pairs) if args.pairs else make_pairs(ds, args.n + args.warmup, seed=0)
@@ -79,15 +82,13 @@ def run(args: argparse.Namespace) -> int:
     for col in ("method", *STAGES, "total", "p90 total", "success", "target"):
         table.add_column(col, justify="right")
     for label in methods:
-        name, opts = VARIANTS[label]
-        if args.crop_size:
-            opts = dict(opts, crop_size_px=args.crop_size)
-        if oracle:
-            method = build_method(name, crop="oracle", mask="oracle", **opts)
-        else:
-            method = build_method(name, crop="self", mask="none", **opts)
-            if getattr(method.correspondences, "predicts_masks", False):
-                method = build_method(name, crop="self", mask="predicted", **opts)
+        name, variant = VARIANTS[label]
+        crop_size = [f"crop.size_px={args.crop_size}"] if args.crop_size else []
+        overrides = variant + crop_size + list(args.overrides)
+        config = pipeline_config(name, "oracle" if oracle else "self", "oracle" if oracle else "none", overrides, args.device)
+        method = PoseEstimator(config)
+        if not oracle and getattr(method.correspondences, "predicts_masks", False):
+            method = PoseEstimator(pipeline_config(base=config, mask="predicted"), correspondences=method.correspondences)
         per_stage: dict[str, list[float]] = {s: [] for s in STAGES}
         totals, ok = [], 0
         for i, p in enumerate(track(pairs, description=label)):

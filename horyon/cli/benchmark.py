@@ -7,6 +7,9 @@ from pathlib import Path
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from horyon.data.prompts import PROMPT_TYPES
+    from horyon.evaluate.sanity import SANITY_METHODS
+    from horyon.pipeline.arguments import add_method_arguments
     from horyon.suites import PAPER_DATASETS, SUITES
 
     p = sub.add_parser(
@@ -18,17 +21,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "AR / ADD / mIoU per dataset and their average. Missing datasets are reported and skipped.",
     )
     p.add_argument("--root", required=True, help="folder holding the datasets")
-    p.add_argument("--method", help="gt, identity, sift, xfeat, horyon, ...")
+    add_method_arguments(p, crop_default="oracle", mask_default="oracle", extra_methods=tuple(SANITY_METHODS), method_default=None)
     p.add_argument("--datasets", default=",".join(PAPER_DATASETS), help=f"comma list of {', '.join(SUITES)}")
-    p.add_argument("--crop", default="oracle", choices=["oracle", "none", "gdino", "self"])
-    p.add_argument("--mask", default="oracle", choices=["oracle", "predicted"])
-    p.add_argument("--prompt-type", default="standard", choices=["standard", "generic", "no_name", "misleading"])
+    p.add_argument("--prompt-type", default="standard", choices=PROMPT_TYPES)
     p.add_argument("--prompts", help="prompts.json, or a folder of <dataset>.json, replacing the shipped prompts")
     p.add_argument("--pairs-per-dataset", type=int, default=2000)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--min-visib", type=float, default=0.5, help="minimum visible fraction of both views")
-    p.add_argument("--checkpoint")
-    p.add_argument("--detector", help="GroundingDINO folder or hub id (with --crop gdino)")
     p.add_argument("--shard", metavar="i/n", help="evaluate a deterministic slice; combine with --merge")
     p.add_argument("--merge", action="store_true", help="merge finished shards under --out and print the table")
     p.add_argument("--limit", type=int, help="only the first N pairs per dataset (a partial table)")
@@ -40,7 +39,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from horyon.errors import HoryonInputError
-    from horyon.evaluate.runner import parse_shard
+    from horyon.evaluate.options import parse_shard
+    from horyon.pipeline.arguments import check_device, shortcut_overrides
     from horyon.suites import get_suite
     from horyon.suites.run import BenchmarkOptions, benchmark_markdown, merge_benchmark, run_benchmark
 
@@ -49,11 +49,13 @@ def run(args: argparse.Namespace) -> int:
         get_suite(n)
     if not args.merge and not args.method:
         raise HoryonInputError("--method is required (or --merge)")
+    check_device(args.device)
     opts = BenchmarkOptions(
         root=Path(args.root), out=Path(args.out), method=args.method or "", datasets=names, crop=args.crop,
         mask=args.mask, prompt_type=args.prompt_type, prompts=Path(args.prompts) if args.prompts else None,
         pairs_per_dataset=args.pairs_per_dataset, seed=args.seed, min_visib=args.min_visib,
-        checkpoint=args.checkpoint, detector=args.detector, shard=parse_shard(args.shard) if args.shard else None,
+        overrides=shortcut_overrides(args) + list(args.overrides), device=args.device,
+        shard=parse_shard(args.shard) if args.shard else None,
         limit=args.limit, overwrite=args.overwrite, progress=not args.no_progress,
     )
     table = merge_benchmark(opts) if args.merge else run_benchmark(opts)

@@ -48,8 +48,9 @@ def run(args: argparse.Namespace) -> int:
     from horyon.data.pairs import read_pairs
     from horyon.errors import HoryonInputError
     from horyon.geometry.crop import box_from_mask
-    from horyon.geometry.pose import invert_pose, rotation_error_deg, translation_error
-    from horyon.pipeline.api import ViewHint
+    from horyon.core.units import pose_mm_to_m, relative_pose
+    from horyon.geometry.pose import rotation_error_deg, translation_error
+    from horyon.core.contracts import ViewHint
 
     t0 = time.perf_counter()
     root = Path(args.data) if args.data else demo_data_dir()
@@ -61,11 +62,8 @@ def run(args: argparse.Namespace) -> int:
     if args.pair not in pairs:
         raise HoryonInputError(f"--pair {args.pair}: the demo sample has pairs {sorted(pairs)}")
     pair = pairs[args.pair]
-    try:
-        from horyon.pipeline import build_method
-    except ImportError as exc:
-        print(f"horyon demo: the pose pipeline is not available in this installation ({exc})")
-        return 1
+    from horyon.pipeline import PoseEstimator, pipeline_config
+
     anchor, query = ds.frame(pair.scene_a, pair.im_a), ds.frame(pair.scene_q, pair.im_q)
     inst_a = ds.instance(pair.scene_a, pair.im_a, pair.inst_a)
     inst_q = ds.instance(pair.scene_q, pair.im_q, pair.inst_q)
@@ -77,18 +75,17 @@ def run(args: argparse.Namespace) -> int:
     print(f"horyon demo: method {args.method} (oracle crop + mask), prompt {prompt!r}")
     print(f"  anchor {anchor.name}, query {query.name} ({anchor.width}x{anchor.height}, synthetic, shipped sample)")
 
-    method = build_method(args.method, crop="oracle", mask="oracle")
+    method = PoseEstimator(pipeline_config(args.method, crop="oracle", mask="oracle"))
     t1 = time.perf_counter()
     est = method.estimate(anchor, query, prompt, hint_a, hint_q)
     t_est = time.perf_counter() - t1
 
-    T_gt = inst_q.T_m2c_mm @ invert_pose(inst_a.T_m2c_mm)
-    T_gt[:3, 3] /= 1000.0
+    T_gt = pose_mm_to_m(relative_pose(inst_a.T_m2c_mm, inst_q.T_m2c_mm))
     print("  ground truth T_A→Q (m):")
     print(_fmt(T_gt))
     out = Path(args.out)
     if est.success:
-        T_est = np.asarray(est.transform, np.float64)
+        T_est = np.asarray(est.T_a2q_m, np.float64)
         centre_a_m = inst_a.T_m2c_mm[:3, 3] / 1000.0  # object origin in the anchor camera
         r_err = rotation_error_deg(T_est[:3, :3], T_gt[:3, :3])
         t_err_mm = 1000.0 * translation_error(T_est, T_gt, at=centre_a_m)
@@ -111,10 +108,10 @@ def run(args: argparse.Namespace) -> int:
 
 def _pair_ar(ds, pair, inst_a, inst_q, T_est_m, query):
     """BOP scores of the estimate (T_A→Q in metres) for the query instance."""
+    from horyon.core.units import pose_m_to_mm
     from horyon.evaluate.scoring import ObjectEvalModel, score_pose
 
     model = ObjectEvalModel.from_parts(ds.model_mesh(pair.obj_id), ds.object_info(pair.obj_id))
-    T_mm = T_est_m.copy()
-    T_mm[:3, 3] *= 1000.0
+    T_mm = pose_m_to_mm(T_est_m)
     depth_mm = ds.depth_mm(pair.scene_q, pair.im_q)
     return score_pose(model, T_mm @ inst_a.T_m2c_mm, inst_q.T_m2c_mm, depth_mm, query.intrinsics.K, query.width)

@@ -9,8 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
+from horyon.core.units import pose_m_to_mm, pose_mm_to_m, relative_pose
 from horyon.errors import HoryonInputError
-from horyon.pipeline.registry import DEFAULT_METHOD
+from horyon.pipeline.arguments import add_method_arguments, config_from_args
+from horyon.pipeline.registry import AUTO
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -32,20 +34,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     for side in ("anchor", "query"):
         io.add_argument(f"--{side}-box", help=f"object box in the {side} image: x,y,w,h (pixels)")
         io.add_argument(f"--{side}-mask", type=Path, help=f"object mask PNG for the {side} image (non-zero = object)")
-    m = p.add_argument_group("method")
-    from horyon.pipeline import available_crops, available_methods
-
-    m.add_argument("--method", default=DEFAULT_METHOD, choices=available_methods(),
-                   help=f"correspondence method (default {DEFAULT_METHOD})")
-    m.add_argument("--matcher", choices=["mnn", "lighterglue"], help="xfeat's matcher (default mnn)")
-    m.add_argument("--checkpoint", type=Path, help="model checkpoint (method horyon)")
-    m.add_argument("--localiser", type=Path, help="localiser checkpoint for --crop self (default: the packaged one)")
-    m.add_argument("--detector", help="GroundingDINO folder or hub id (with --crop gdino)")
-    m.add_argument("--crop", choices=available_crops(),
-                   help="localiser; default: 'box' with both boxes (or masks) given, else 'self' (the offline localiser)")
-    m.add_argument("--mask", choices=["oracle", "predicted", "none"], help="mask filter; default: 'oracle' with masks given, else 'none'")
-    m.add_argument("--crop-size", type=int, help="crop side in pixels (default: the method's)")
-    m.add_argument("--device", default="cpu", help="torch device for learned methods (default cpu)")
+    add_method_arguments(p.add_argument_group("method"), crop_default=AUTO, mask_default=AUTO)
     o = p.add_argument_group("outputs")
     o.add_argument("--out", type=Path, help="write the result JSON here")
     o.add_argument("--overwrite", action="store_true", help="replace an existing --out file")
@@ -85,20 +74,6 @@ def read_pose_mm(path: Path, arg: str) -> np.ndarray:
             raise HoryonInputError(f"{arg} {path}: cam_R_m2c needs 9 values and cam_t_m2c 3")
         return make_pose(R.reshape(3, 3), t)
     raise HoryonInputError(f"{arg} {path}: expected 'T_m2c_mm' (4x4) or 'cam_R_m2c' + 'cam_t_m2c' (mm)")
-
-
-def check_device(device: str) -> None:
-    """Refuse a torch device that does not exist or is not available in this install."""
-    import torch
-
-    try:
-        dev = torch.device(device)
-    except (RuntimeError, ValueError) as exc:
-        raise HoryonInputError(f"--device {device!r}: not a torch device (cpu, cuda, cuda:1, mps): {exc}") from None
-    if dev.type == "cuda" and not torch.cuda.is_available():
-        raise HoryonInputError(f"--device {device}: this torch install has no CUDA device (use --device cpu)")
-    if dev.type == "mps" and not torch.backends.mps.is_available():
-        raise HoryonInputError(f"--device {device}: MPS is not available here (use --device cpu)")
 
 
 def check_writable(path: Path, arg: str) -> None:
@@ -183,9 +158,8 @@ def _load_mask(side: str, args: argparse.Namespace, shape: tuple[int, int]) -> n
 
 def result_dict(estimate, args: argparse.Namespace, crop: str, mask: str) -> dict:
     """The JSON written by ``--out``: pose in metres and mm, matches, inliers, timings."""
-    T_m = np.asarray(estimate.transform, dtype=np.float64)
-    T_mm = T_m.copy()
-    T_mm[:3, 3] *= 1000.0
+    T_m = np.asarray(estimate.T_a2q_m, dtype=np.float64)
+    T_mm = pose_m_to_mm(T_m)
     as_list = lambda a: None if a is None else np.asarray(a).tolist()  # noqa: E731
     return {
         "success": bool(estimate.success),
@@ -222,13 +196,10 @@ def to_json(result: dict) -> str:
 
 def run(args: argparse.Namespace) -> int:
     from horyon.io.images import atomic_write_text
-    from horyon.pipeline import estimate_pose
+    from horyon.pipeline import ViewHint, auto_crop, auto_mask, estimate_pose
 
     if not args.prompt.strip():
         raise HoryonInputError("--prompt is empty: name the object, e.g. 'yellow rubber duck'")
-    check_device(args.device)
-    if args.crop_size is not None and not 32 <= args.crop_size <= 2048:
-        raise HoryonInputError(f"--crop-size {args.crop_size}: expected 32–2048 pixels (the paper uses 384)")
     for arg, path in (("--out", args.out), ("--viz", args.viz)):
         if path is not None:
             check_writable(path, arg)
@@ -250,44 +221,18 @@ def run(args: argparse.Namespace) -> int:
 
         mesh = load_mesh(args.model_mesh)
 
-    options: dict = {}
-    if args.matcher is not None:
-        if args.method != "xfeat":
-            raise HoryonInputError(f"--matcher is an option of --method xfeat, not {args.method}")
-        options["matcher"] = args.matcher
-    if args.checkpoint is not None and args.method == "horyon":
-        options["checkpoint"] = args.checkpoint
-    elif args.checkpoint is not None:
-        raise HoryonInputError(f"--checkpoint is used by --method horyon, not --method {args.method}")
-    if args.method == "horyon":
-        options["device"] = args.device
-    if args.crop_size is not None:
-        options["crop_size_px"] = args.crop_size
-    from horyon.pipeline import ViewHint, default_crop
-
-    crop = args.crop or default_crop(*(ViewHint(boxes[s], masks[s]) for s in ("anchor", "query")))
-    if args.crop is None and crop == "self":
+    config = config_from_args(args)
+    hints = [ViewHint(boxes[s], masks[s]) for s in ("anchor", "query")]
+    crop = auto_crop(*hints) if args.crop == AUTO else args.crop
+    mask = auto_mask(*hints) if args.mask == AUTO else args.mask
+    if args.crop == AUTO and crop == "self":
         known = [s for s in ("anchor", "query") if boxes[s] is not None or masks[s] is not None]
         print(f"no box for the {' and '.join(s for s in ('anchor', 'query') if s not in known)}: localising "
               f"{args.prompt!r} with the offline localiser (--crop self"
               + (f"; the {known[0]}'s box is kept)" if known else ")"), file=sys.stderr)
-    if args.detector is not None and crop != "gdino":
-        raise HoryonInputError("--detector is used with --crop gdino")
-    if args.localiser is not None and crop != "self":
-        raise HoryonInputError("--localiser is used with --crop self")
-    if crop == "gdino" and args.detector is not None:
-        options["localiser_options"] = {"detector": args.detector, "device": args.device}
-    elif crop == "self":
-        options["localiser_options"] = {"device": args.device}
-        if args.localiser is not None:
-            options["localiser_options"]["model"] = str(args.localiser)
-    mask = args.mask or ("oracle" if any(v is not None for v in masks.values()) else "none")
     try:
         estimate = estimate_pose(
-            anchor, query, args.prompt, method=args.method,
-            anchor_box=boxes["anchor"], query_box=boxes["query"],
-            anchor_mask=masks["anchor"], query_mask=masks["query"],
-            crop=crop, mask=mask, **options,
+            anchor, query, args.prompt, boxes["anchor"], boxes["query"], masks["anchor"], masks["query"], config=config
         )
     except HoryonInputError as exc:  # name the CLI arguments behind the API's names
         msg = str(exc)
@@ -300,16 +245,14 @@ def run(args: argparse.Namespace) -> int:
             raise HoryonInputError(f"--out {args.out} appeared while running; pass --overwrite to replace it")
         atomic_write_text(args.out, to_json(result))
     if args.viz is not None:
-        from horyon.geometry.pose import invert_pose
         from horyon.viz import save_pair_pictures
 
         T_gt = None
         if T_a is not None and T_q is not None:
-            T_gt = T_q @ invert_pose(T_a)
-            T_gt[:3, 3] /= 1000.0
+            T_gt = pose_mm_to_m(relative_pose(T_a, T_q))
         paths = save_pair_pictures(args.viz, "estimate", anchor, query, estimate, mesh, T_a, T_gt, masks["anchor"], masks["query"])
         print("pictures: " + ", ".join(str(p) for p in paths))
-    t = np.asarray(estimate.transform)[:3, 3] * 1000.0
+    t = np.asarray(estimate.T_a2q_m)[:3, 3] * 1000.0
     timing = " ".join(f"{k}={v:.3f}s" for k, v in estimate.timings_s.items())
     if estimate.success:
         print(f"success: {estimate.n_inliers}/{estimate.n_matches} inliers, t = [{t[0]:.1f}, {t[1]:.1f}, {t[2]:.1f}] mm; {timing}")

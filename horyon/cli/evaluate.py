@@ -5,6 +5,9 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from horyon.data.prompts import PROMPT_TYPES
+from horyon.evaluate.sanity import SANITY_METHODS
+from horyon.pipeline.arguments import add_method_arguments, check_device, shortcut_overrides
 from horyon.pipeline.registry import DEFAULT_METHOD
 
 
@@ -20,20 +23,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", default=None, help="split folder (default: test for BOP, real_test for REAL275)")
     p.add_argument("--models", default="models_eval", help="model folder for the metrics (default models_eval)")
     p.add_argument("--pairs", help="pair list CSV (horyon pairs)")
-    src = p.add_mutually_exclusive_group()
-    src.add_argument("--method", help="gt, identity (sanity checks) or a pipeline method: sift, xfeat, horyon, ... "
-                     f"(default {DEFAULT_METHOD} unless --poses is given)")
-    src.add_argument("--poses", help="predictions.csv: pair_id,r11..r33,tx_mm,ty_mm,tz_mm (T_A→Q, mm) made elsewhere")
-    p.add_argument("--crop", default="oracle", choices=["oracle", "none", "gdino", "self"], help="localisation (default oracle)")
-    p.add_argument("--mask", default="oracle", choices=["oracle", "predicted"], help="mask source (default oracle)")
-    p.add_argument(
-        "--prompt-type", default="standard", choices=["standard", "generic", "no_name", "misleading"],
-        help="prompt variant given to the method (default standard)",
-    )
+    p.add_argument("--poses", help="predictions.csv: pair_id,r11..r33,tx_mm,ty_mm,tz_mm (T_A→Q, mm) made elsewhere "
+                   "(instead of --method)")
+    add_method_arguments(p, crop_default="oracle", mask_default="oracle", extra_methods=tuple(SANITY_METHODS), method_default=None)
+    p.add_argument("--prompt-type", default="standard", choices=PROMPT_TYPES, help="prompt variant given to the method (default standard)")
     p.add_argument("--prompts", help="prompts.json to use instead of DATASET/prompts.json")
-    p.add_argument("--checkpoint", help="model checkpoint for the method")
-    p.add_argument("--detector", help="GroundingDINO folder or hub id (with --crop gdino)")
-    p.add_argument("--localiser", help="localiser checkpoint (with --crop self; default: the packaged one)")
     p.add_argument("--out", required=True, help="output folder (resumed when rerun with the same config)")
     p.add_argument("--viz-pairs", type=int, default=0, metavar="N", help="save pictures of the first N pairs")
     p.add_argument("--shard", metavar="i/n", help="evaluate pairs i, i+n, i+2n, ... (0 <= i < n)")
@@ -52,6 +46,10 @@ def run(args: argparse.Namespace) -> int:
         results = merge_shards([Path(d) for d in args.merge], Path(args.out), overwrite=args.overwrite)
         print_summary(results, Path(args.out))
         return 0
+    if args.method and args.poses:
+        raise HoryonInputError("give --method or --poses, not both")
+    args.method = args.method or (None if args.poses else DEFAULT_METHOD)
+    check_device(args.device)
     missing = [f"--{k}" for k in ("dataset", "pairs") if not getattr(args, k)]
     if missing:
         raise HoryonInputError(f"{' and '.join(missing)} required (or --merge OUTDIR ...)")
@@ -59,18 +57,17 @@ def run(args: argparse.Namespace) -> int:
         dataset=Path(args.dataset),
         pairs=Path(args.pairs),
         out=Path(args.out),
-        method=args.method if args.method or args.poses else DEFAULT_METHOD,
+        method=args.method,
         poses=Path(args.poses) if args.poses else None,
         split=args.split,
         format=args.format,
         models=args.models,
         crop=args.crop,
         mask=args.mask,
+        overrides=shortcut_overrides(args) + list(args.overrides),
+        device=args.device,
         prompt_type=args.prompt_type,
         prompts=Path(args.prompts) if args.prompts else None,
-        checkpoint=args.checkpoint,
-        detector=args.detector,
-        localiser=args.localiser,
         viz_pairs=args.viz_pairs,
         shard=parse_shard(args.shard) if args.shard else None,
         limit=args.limit,

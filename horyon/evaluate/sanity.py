@@ -11,12 +11,12 @@ from typing import Callable
 
 import numpy as np
 
-from horyon.geometry.pose import invert_pose
+from horyon.core.units import relative_pose
 
 
 def gt_a2q_mm(T_a_m2c_mm: np.ndarray, T_q_m2c_mm: np.ndarray) -> np.ndarray:
     """Ground-truth relative pose T_A→Q = T_Q · T_A⁻¹ (true inverse: stored rotations may be non-orthonormal)."""
-    return np.asarray(T_q_m2c_mm, dtype=np.float64) @ invert_pose(T_a_m2c_mm)
+    return relative_pose(T_a_m2c_mm, T_q_m2c_mm)
 
 
 def identity_a2q_mm(T_a_m2c_mm: np.ndarray, T_q_m2c_mm: np.ndarray) -> np.ndarray:

@@ -1,4 +1,5 @@
-"""Localisers: full image + prompt → the object's box (oracle/user hints, whole image; detectors later)."""
+"""Localisers: full image + prompt → the object's box (oracle/user hints, whole image, the offline
+self-localiser, GroundingDINO); options in :mod:`horyon.localise.config`."""
 
 from horyon.localise.oracle import HintLocaliser, WholeImageLocaliser
 

@@ -15,16 +15,19 @@ import hashlib
 import json
 from dataclasses import asdict, dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
 
 from horyon.errors import HoryonInputError
 from horyon.io.images import atomic_write_text
-from horyon.localise.hub import DEFAULT_GDINO, GroundingDino, load_grounding_dino
+from horyon.core.config import with_overrides
+from horyon.localise.config import GdinoConfig
+from horyon.weights.gdino import GroundingDino, load_grounding_dino
 from horyon.model.encoders.gdino import normalise_prompt
-from horyon.pipeline.api import ViewHint
-from horyon.pipeline.stages import Localisation
+from horyon.core.contracts import ViewHint
+from horyon.core.contracts import Localisation
 from horyon.scene import RGBDFrame
 
 CACHE_VERSION = 1
@@ -141,11 +144,12 @@ class DetectionCache:
 
 
 class GroundingDinoLocaliser:
-    """GroundingDINO localiser (``--crop gdino --detector PATH_OR_ID``).
+    """GroundingDINO localiser (``--crop gdino --detector PATH_OR_ID``); options in
+    :class:`~horyon.localise.config.GdinoConfig` (``config`` and/or keyword overrides).
 
-    ``detector``: a local folder or hub id (loaded once per process, shared with the ``gdino``
-    encoder family when it names the same source), or an already loaded
-    :class:`~horyon.localise.hub.GroundingDino`. ``cache_dir``: where detections are kept as
+    ``loaded``: an already loaded :class:`~horyon.weights.gdino.GroundingDino`, else the config's
+    ``detector`` (a local folder or hub id, loaded once per process and shared with the ``gdino``
+    encoder family when it names the same source). ``cache_dir``: where detections are kept as
     JSON, one file per (image, prompt, thresholds, detector).
     """
 
@@ -154,18 +158,19 @@ class GroundingDinoLocaliser:
 
     def __init__(
         self,
-        detector: str | Path | GroundingDino = DEFAULT_GDINO,
-        box_threshold: float = 0.35,
-        text_threshold: float = 0.25,
+        config: GdinoConfig | None = None,
+        loaded: GroundingDino | None = None,
         device: str | torch.device = "cpu",
         cache_dir: str | Path | None = None,
+        **overrides: Any,
     ) -> None:
-        for what, value in (("box_threshold", box_threshold), ("text_threshold", text_threshold)):
-            if not 0.0 <= float(value) < 1.0:
-                raise HoryonInputError(f"{what} must be in [0, 1), got {value}")
-        self.box_threshold = float(box_threshold)
-        self.text_threshold = float(text_threshold)
-        self.loaded = detector if isinstance(detector, GroundingDino) else load_grounding_dino(detector)
+        self.config = cfg = with_overrides(config or GdinoConfig(), overrides, "gdino localiser")
+        for what in ("box_threshold", "text_threshold"):
+            if not 0.0 <= float(getattr(cfg, what)) < 1.0:
+                raise HoryonInputError(f"{what} must be in [0, 1), got {getattr(cfg, what)}")
+        self.box_threshold = float(cfg.box_threshold)
+        self.text_threshold = float(cfg.text_threshold)
+        self.loaded = loaded if loaded is not None else load_grounding_dino(cfg.detector)
         self.device = torch.device(device)
         self.loaded.detector.to(self.device)
         self.cache = DetectionCache(cache_dir)

@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import box_from_mask
-from horyon.pipeline.api import ViewHint
-from horyon.pipeline.stages import Localisation
+from horyon.core.contracts import ViewHint
+from horyon.core.contracts import Localisation
 from horyon.scene import RGBDFrame
 
 

@@ -57,7 +57,7 @@ def score_localiser(
     for a random object of the dataset that the image does not show (drawn from ``seed``).
     """
     from horyon.data.pairs import visible_fraction
-    from horyon.pipeline.api import ViewHint
+    from horyon.core.contracts import ViewHint
 
     rng = np.random.default_rng(seed)
     object_ids = np.array(sorted(ds.object_ids()))

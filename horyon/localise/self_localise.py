@@ -30,17 +30,13 @@ import torch
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import SquareCrop, full_crop
 from horyon.localise.gdino import Detection, DetectionCache, image_digest
-from horyon.pipeline.api import ViewHint
-from horyon.pipeline.stages import Localisation
+from horyon.core.config import with_overrides
+from horyon.core.contracts import Localisation, ViewHint
+from horyon.localise.config import SelfLocaliserConfig
+from horyon.weights import default_localiser_path
 from horyon.scene import RGBDFrame
 
-PACKAGED_LOCALISER = Path(__file__).resolve().parents[1] / "assets" / "horyon-localiser.safetensors"
 _LOADED: dict[tuple[str, float, str], Any] = {}
-
-
-def default_localiser_path() -> Path | None:
-    """The localiser shipped with the package, or None when absent."""
-    return PACKAGED_LOCALISER if PACKAGED_LOCALISER.is_file() else None
 
 
 def load_localiser_model(checkpoint: str | Path, device: str | torch.device = "cpu") -> Any:
@@ -109,12 +105,12 @@ def model_fingerprint(model: Any) -> str:
 
 
 class SelfLocaliser:
-    """Self-localisation (``--crop self``), see the module doc.
+    """Self-localisation (``--crop self``), see the module doc; options in
+    :class:`~horyon.localise.config.SelfLocaliserConfig` (``config`` and/or keyword overrides).
 
-    ``model``: a localiser (or any module as in the module doc), or a checkpoint path (loaded once
-    per process); ``checkpoint`` is the same as a path. With neither, the packaged localiser.
-    ``min_confidence``: the peak probability below which the object counts as not found.
-    ``cache_dir`` keeps the boxes as JSON per (image, prompt, thresholds, model weights).
+    ``model``: an already loaded localiser (or any module as in the module doc), else the config's
+    checkpoint, else the packaged localiser (loaded once per process). ``cache_dir`` keeps the
+    boxes as JSON per (image, prompt, thresholds, model weights).
     """
 
     name = "self"
@@ -123,27 +119,27 @@ class SelfLocaliser:
     def __init__(
         self,
         model: Any = None,
-        checkpoint: str | Path | None = None,
+        config: SelfLocaliserConfig | None = None,
         device: str | torch.device = "cpu",
-        min_confidence: float = 0.7,
-        relative_threshold: float = 0.5,
         cache_dir: str | Path | None = None,
+        **overrides: Any,
     ) -> None:
-        for name, value in (("min_confidence", min_confidence), ("relative_threshold", relative_threshold)):
-            if not 0.0 < float(value) < 1.0:
-                raise HoryonInputError(f"{name} must be in (0, 1), got {value}")
-        if model is not None and checkpoint is not None:
+        self.config = cfg = with_overrides(config or SelfLocaliserConfig(), overrides, "self localiser")
+        for name in ("min_confidence", "relative_threshold"):
+            if not 0.0 < float(getattr(cfg, name)) < 1.0:
+                raise HoryonInputError(f"{name} must be in (0, 1), got {getattr(cfg, name)}")
+        if model is not None and cfg.checkpoint is not None:
             raise HoryonInputError("SelfLocaliser: give a model or a checkpoint, not both")
-        source = model if model is not None else checkpoint
-        if source is None:
-            source = default_localiser_path()
+        if model is None:
+            source = cfg.checkpoint or default_localiser_path()
             if source is None:
                 raise HoryonInputError("--crop self needs a localiser checkpoint (--localiser PATH): this install has none")
-        self.model = load_localiser_model(source, device) if isinstance(source, (str, Path)) else source
+            model = load_localiser_model(source, device)
+        self.model = model
         config = self.model.config
         self.input_size = int(getattr(config, "image_size", None) or config.crop_size)
-        self.min_confidence = float(min_confidence)
-        self.relative_threshold = float(relative_threshold)
+        self.min_confidence = float(cfg.min_confidence)
+        self.relative_threshold = float(cfg.relative_threshold)
         self.cache = DetectionCache(cache_dir)
         self._fingerprint = model_fingerprint(self.model)
 

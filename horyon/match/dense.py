@@ -1,21 +1,14 @@
-"""Dense matching with the Horyon model's features: a ``Correspondences`` stage of the pipeline.
-
-Each crop goes through the model; pixels inside the object masks (predicted, or the oracle
-hint masks when the pipeline gives them) are matched by nearest neighbour in feature space,
-pairs with d = ½(1 − cos) > μT are rejected and at most C are kept.
+"""Dense matching of two feature grids (the Horyon model's features): nearest neighbour in feature
+space between the pixels inside the two masks, pairs with d = ½(1 − cos) > μT rejected, at most C kept.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
-import cv2
 import numpy as np
 import torch
 
-from horyon.errors import HoryonInputError
-from horyon.pipeline.stages import CropMatches, CropView
 
 
 @dataclass
@@ -97,87 +90,3 @@ def resample_mask_nearest(mask: np.ndarray, h: int, w: int) -> np.ndarray:
     rows = np.minimum(((np.arange(h) + 0.5) * H / h).astype(np.int64), H - 1)
     cols = np.minimum(((np.arange(w) + 0.5) * W / w).astype(np.int64), W - 1)
     return mask[rows[:, None], cols[None, :]].astype(bool)
-
-
-class HoryonCorrespondences:
-    """The Horyon model as describe + match stage (predicts masks).
-
-    Args:
-        checkpoint: a :meth:`HoryonModel.save` file; None = the packaged checkpoint.
-        device: torch device for the model.
-        mu_t: reject pairs with feature distance above this (paper: 0.25).
-        max_matches: C, the most matches returned; None = every pair within ``mu_t``.
-        mask_threshold: predicted mask = sigmoid(logits) > this.
-        both_directions: also match each query pixel to its nearest anchor pixel.
-    The paper matches anchor → query only and keeps C = 2000 of a 192×192 map; ``max_matches=2000,
-    both_directions=False`` is that rule. Horyon-lite's 96×96 map holds about 4,000 masked pixels
-    per view at ~5–10 % inliers, and every cap lost pose accuracy on lmo-s2 while the union of both
-    directions gained (docs/MODEL_CARD.md, "Inference settings"), hence these defaults.
-    Crops of any size are resized to the model's ``crop_size`` (expose it as the pipeline's
-    crop size to avoid the resize). With a hint mask in the CropView (oracle masks) the features
-    are filtered by it; the returned masks are always the model's predictions.
-    """
-
-    name = "horyon"
-    predicts_masks = True
-    uses_prompt = True  # whether the text changes the matches
-
-    def __init__(
-        self,
-        checkpoint: str | Path | None = None,
-        device: str = "cpu",
-        mu_t: float = 0.25,
-        max_matches: int | None = None,
-        mask_threshold: float = 0.5,
-        both_directions: bool = True,
-        model=None,
-    ) -> None:
-        from horyon.model import default_checkpoint_path, load_model
-
-        if model is None:
-            if checkpoint is None:
-                checkpoint = default_checkpoint_path()
-                if checkpoint is None:
-                    raise HoryonInputError(
-                        "method 'horyon' needs --checkpoint PATH: no trained checkpoint ships with this install yet "
-                        "(train one with `horyon train`)"
-                    )
-            model = load_model(checkpoint, device=device)
-        self.model = model.eval()
-        self.device = torch.device(device)
-        self.mu_t, self.mask_threshold = float(mu_t), float(mask_threshold)
-        self.max_matches = None if max_matches is None else int(max_matches)
-        self.both_directions = bool(both_directions)
-        self.crop_size = int(model.config.crop_size)
-
-    def _image_tensor(self, view: CropView) -> torch.Tensor:
-        rgb = np.asarray(view.rgb)
-        if rgb.ndim != 3 or rgb.shape[2] != 3 or rgb.shape[0] != rgb.shape[1]:
-            raise HoryonInputError(f"{view.frame.name}: crop must be (S, S, 3) RGB, got {rgb.shape}")
-        if rgb.shape[0] != self.crop_size:
-            interp = cv2.INTER_AREA if rgb.shape[0] > self.crop_size else cv2.INTER_LINEAR
-            rgb = cv2.resize(rgb, (self.crop_size, self.crop_size), interpolation=interp)
-        return torch.from_numpy(np.ascontiguousarray(rgb)).permute(2, 0, 1).float() / 255.0
-
-    @torch.no_grad()
-    def __call__(self, anchor: CropView, query: CropView, prompt: str) -> CropMatches:
-        images = torch.stack([self._image_tensor(anchor), self._image_tensor(query)]).to(self.device)
-        out = self.model(images, [prompt, prompt])
-        h, w = out.features.shape[-2:]
-        predicted = (torch.sigmoid(out.mask_logits[:, 0]) > self.mask_threshold).cpu().numpy()
-        filters = [
-            torch.from_numpy(resample_mask_nearest(v.mask, h, w) if v.mask is not None else predicted[i]).to(self.device)
-            for i, v in enumerate((anchor, query))
-        ]
-        m = match_dense_features(
-            out.features[0], out.features[1], filters[0], filters[1], self.mu_t, self.max_matches,
-            both_directions=self.both_directions,
-        )
-        size_a, size_q = anchor.rgb.shape[0], query.rgb.shape[0]
-        return CropMatches(
-            uv_anchor=grid_to_crop_uv(m.idx_a, h, w, size_a),
-            uv_query=grid_to_crop_uv(m.idx_q, h, w, size_q),
-            scores=(1.0 - m.distance).cpu().numpy().astype(np.float64),
-            mask_anchor=resample_mask_nearest(predicted[0], size_a, size_a),
-            mask_query=resample_mask_nearest(predicted[1], size_q, size_q),
-        )

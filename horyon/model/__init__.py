@@ -8,15 +8,7 @@ from typing import Any
 from horyon.model.config import HoryonConfig, LossConfig
 from horyon.model.horyon import HoryonHead, HoryonModel, HoryonOutput, read_checkpoint
 
-__all__ = ["HoryonConfig", "LossConfig", "HoryonHead", "HoryonModel", "HoryonOutput", "read_checkpoint", "default_checkpoint_path", "load_model"]
-
-PACKAGED_CHECKPOINT = Path(__file__).resolve().parents[1] / "assets" / "horyon-lite.safetensors"
-
-
-def default_checkpoint_path() -> Path | None:
-    """The checkpoint shipped with the package (horyon/assets/horyon-lite.safetensors), or None when absent."""
-    return PACKAGED_CHECKPOINT if PACKAGED_CHECKPOINT.is_file() else None
-
+__all__ = ["HoryonConfig", "LossConfig", "HoryonHead", "HoryonModel", "HoryonOutput", "read_checkpoint", "load_model"]
 
 _LOADED: dict[tuple[str, float, str], Any] = {}
 

@@ -1,44 +1,155 @@
-"""One config object saying which part of the pose pipeline is used."""
+"""The typed configuration of the pose pipeline, from the command line to each stage.
+
+``PipelineConfig`` is a tree of dataclasses; every leaf can be set by a dotted key
+(``--set registration.max_seeds=32``, :func:`horyon.core.config.apply_overrides`), and the tree is
+what a run's ``config.json`` records. A ``method`` + ``options`` node takes the options dataclass
+of its method from :mod:`horyon.pipeline.registry`, and its options' keys directly.
+
+=====================  ==========================================================================
+key                    meaning
+=====================  ==========================================================================
+``localiser.method``   crop mode: ``auto``, ``oracle``, ``box``, ``none``, ``self``, ``gdino``
+``localiser.*``        that localiser's options (``checkpoint``, ``min_confidence``, ...)
+``correspondences.*``  ``method`` (``sift``, ``xfeat``, ``horyon``) and its options
+``mask``               ``auto``, ``oracle``, ``predicted`` or ``none``
+``crop.*``             ``size_px`` (None: the stage's native size), ``margin``, ``border``
+``registration.*``     ``method``, ``inlier_threshold_m``, ``min_inliers``, ``seed``, its options
+``min_matches``        fewer lifted matches than this is a failure ("too few matches")
+``device``             torch device of every network stage
+=====================  ==========================================================================
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from typing import Any
+
+from horyon.core.config import MethodOptions, apply_overrides, to_dict
+from horyon.errors import HoryonInputError
+from horyon.pipeline.registry import (
+    AUTO,
+    DEFAULT_METHOD,
+    MASK_MODES,
+    correspondences_options_type,
+    localiser_options_type,
+    registration_options_type,
+)
+
+CROP_BORDERS = ("pad", "shift")
+#: Side of the square crop when neither the config nor the correspondence stage names one (pixels).
+DEFAULT_CROP_SIZE_PX = 256
+
+
+@dataclass
+class LocaliseConfig(MethodOptions):
+    """Where the object is in each full image: ``method`` is the crop mode, ``options`` its options."""
+
+    method: str = AUTO
+    options: Any = None
+
+    @staticmethod
+    def options_type(method: str) -> type | None:
+        return localiser_options_type(method)
+
+
+@dataclass
+class CorrespondConfig(MethodOptions):
+    """Describe + match on the two crops: ``method`` and its options dataclass."""
+
+    method: str = DEFAULT_METHOD
+    options: Any = None
+
+    @staticmethod
+    def options_type(method: str) -> type | None:
+        return correspondences_options_type(method)
+
+
+@dataclass
+class CropConfig:
+    """The square crop around the localised box.
+
+    Attributes:
+        size_px: side S the correspond stage sees (pixels); None = the stage's native size (its
+            ``crop_size_px`` / ``crop_size``), else :data:`DEFAULT_CROP_SIZE_PX`.
+        margin: square side = max(w, h) · margin around the box centre.
+        border: "pad" (keep centred, zero-pad) or "shift" (slide inside the image).
+    """
+
+    size_px: int | None = None
+    margin: float = 1.1
+    border: str = "pad"
+
+
+@dataclass
+class RegistrationConfig(MethodOptions):
+    """Robust rigid registration of the lifted matches (:func:`horyon.registration.register`).
+
+    Attributes:
+        method: "sc2", "ransac" or "kabsch".
+        inlier_threshold_m: inlier distance in metres.
+        min_inliers: fewest inliers for success (None: the method's default).
+        seed: seed of the random choices.
+        options: the method's options dataclass.
+    """
+
+    method: str = "sc2"
+    inlier_threshold_m: float = 0.01
+    min_inliers: int | None = None
+    seed: int = 0
+    options: Any = None
+
+    @staticmethod
+    def options_type(method: str) -> type | None:
+        return registration_options_type(method)
 
 
 @dataclass
 class PipelineConfig:
-    """Which stage implementation runs, and their parameters.
+    """Which stage runs, with which options (see the module doc for the keys)."""
 
-    Attributes:
-        correspondences: registered name of the describe + match stage ("sift", "xfeat", "horyon", ...).
-        correspondence_options: keyword arguments for that stage's factory.
-        crop: localiser name: "oracle" (hint box, else the hint mask's box), "box" (user box = hint),
-            "none" (whole image), or a lazily registered one ("gdino", "self").
-        localiser_options: keyword arguments for the localiser's factory.
-        mask: "oracle" (hint mask), "predicted" (the correspondence stage's own masks), "none".
-        crop_size_px: side S of the square crop the stage sees (pixels).
-        crop_margin: square side = max(w, h) · margin around the box centre.
-        crop_border: "pad" (keep centred, zero-pad) or "shift" (slide inside the image).
-        registration: method of :func:`horyon.registration.register`.
-        inlier_threshold_m: registration inlier distance in metres.
-        registration_options: extra keyword arguments for the registration.
-        min_matches: fewer lifted matches than this is a failure ("too few matches").
-    """
-
-    correspondences: str = "xfeat"
-    correspondence_options: dict = field(default_factory=dict)
-    crop: str = "oracle"
-    localiser_options: dict = field(default_factory=dict)
-    mask: str = "oracle"
-    crop_size_px: int = 256
-    crop_margin: float = 1.1
-    crop_border: str = "pad"
-    registration: str = "sc2"
-    inlier_threshold_m: float = 0.01
-    registration_options: dict = field(default_factory=dict)
+    localiser: LocaliseConfig = field(default_factory=LocaliseConfig)
+    correspondences: CorrespondConfig = field(default_factory=CorrespondConfig)
+    mask: str = AUTO
+    crop: CropConfig = field(default_factory=CropConfig)
+    registration: RegistrationConfig = field(default_factory=RegistrationConfig)
     min_matches: int = 5
+    device: str = "cpu"
+
+    def __post_init__(self) -> None:
+        if self.mask not in (AUTO, *MASK_MODES):
+            raise HoryonInputError(f"mask: expected one of {[AUTO, *MASK_MODES]}, got {self.mask!r}")
+        if self.crop.border not in CROP_BORDERS:
+            raise HoryonInputError(f"crop.border: expected one of {list(CROP_BORDERS)}, got {self.crop.border!r}")
+        if self.crop.size_px is not None and not 32 <= self.crop.size_px <= 2048:
+            raise HoryonInputError(f"crop.size_px: expected 32–2048 pixels (the paper uses 384), got {self.crop.size_px}")
 
     def to_dict(self) -> dict:
-        from dataclasses import asdict
+        return to_dict(self)
 
-        return asdict(self)
+    @property
+    def method(self) -> str:
+        """The correspondence method's name (the method a result is labelled with)."""
+        return self.correspondences.method
+
+
+def pipeline_config(
+    method: str | None = None,
+    crop: str | None = None,
+    mask: str | None = None,
+    overrides: list[str] | dict | None = None,
+    device: str | None = None,
+    base: PipelineConfig | None = None,
+) -> PipelineConfig:
+    """A :class:`PipelineConfig` from the usual shortcuts (method, crop mode, mask mode, device) and
+    dotted ``key=value`` overrides, applied in that order; every value is type-checked."""
+    shortcuts: dict[str, Any] = {}
+    if method is not None:
+        shortcuts["correspondences.method"] = method
+    if crop is not None:
+        shortcuts["localiser.method"] = crop
+    if mask is not None:
+        shortcuts["mask"] = mask
+    if device is not None:
+        shortcuts["device"] = device
+    config = apply_overrides(base or PipelineConfig(), shortcuts, "config")
+    return apply_overrides(config, overrides, "--set")

@@ -1,7 +1,8 @@
-"""The pose pipeline: localise → crop → correspond → mask filter → lift → register.
+"""The pose estimator: localise → crop → correspond → mask filter → lift → register.
 
-Every stage is looked up by name (:mod:`horyon.pipeline.registry`); nothing here is specific to
-a baseline or to the Horyon model.
+Every stage is looked up by name (:mod:`horyon.pipeline.registry`) from the typed
+:class:`~horyon.pipeline.config.PipelineConfig`; nothing here is specific to a baseline or to the
+Horyon model. :class:`PoseEstimator` is the object, :func:`estimate_pose` its functional form.
 """
 
 from __future__ import annotations
@@ -12,16 +13,17 @@ from typing import Any, Iterator
 
 import numpy as np
 
+from horyon.core.contracts import CropView, Localisation, PoseEstimate, ViewHint
 from horyon.errors import HoryonInputError
-from horyon.geometry.crop import SquareCrop, square_crop_from_box
-from horyon.pipeline.api import PoseEstimate, ViewHint
-from horyon.pipeline.config import PipelineConfig
+from horyon.geometry.crop import SquareCrop, box_from_mask, square_crop_from_box
+from horyon.pipeline.config import DEFAULT_CROP_SIZE_PX, PipelineConfig
 from horyon.pipeline.lift import crop_mask_to_full, crop_uv_to_full_pixels, in_mask, lift_pixel_matches
-from horyon.pipeline.registry import LOCALISERS, MASK_MODES, make_correspondences, make_localiser
-from horyon.pipeline.stages import CropView, Localisation
+from horyon.pipeline.registry import AUTO, make_correspondences, make_localiser
 from horyon.scene import RGBDFrame
 
 STAGES = ("localise", "crop", "correspond", "lift", "register")
+
+Box = tuple[float, float, float, float]
 
 
 @contextmanager
@@ -33,57 +35,69 @@ def _timed(timings: dict[str, float], stage: str) -> Iterator[None]:
         timings[stage] = timings.get(stage, 0.0) + time.perf_counter() - t0
 
 
-class PosePipeline:
-    """A :class:`~horyon.pipeline.api.PoseMethod` assembled from named stages.
+def auto_crop(anchor_hint: ViewHint, query_hint: ViewHint) -> str:
+    """The crop mode ``auto`` picks: ``"box"`` when both views have a box or a mask, else ``"self"``
+    (the offline localiser finds the prompted object from the text)."""
+    known = [h.box_xywh is not None or h.mask is not None for h in (anchor_hint, query_hint)]
+    return "box" if all(known) else "self"
+
+
+def auto_mask(anchor_hint: ViewHint, query_hint: ViewHint) -> str:
+    """The mask mode ``auto`` picks: ``"oracle"`` (filter by the given masks) when a view has one, else ``"none"``."""
+    return "oracle" if anchor_hint.mask is not None or query_hint.mask is not None else "none"
+
+
+class PoseEstimator:
+    """A :class:`~horyon.core.contracts.PoseMethod` assembled from the stages ``config`` names.
 
     Args:
-        config: which stages run and their parameters.
-        localiser / correspondences: ready-made stage objects (override the config's names; for tests
-            and for callers that share one loaded model between pipelines).
+        config: which stages run and their options (default: :class:`PipelineConfig`'s).
+        localiser / correspondences: ready-made stage objects, used instead of the config's names
+            (tests, or callers that share one loaded model between estimators).
+        cache_dir: where text-driven localisers keep their boxes (None: in memory only).
     """
 
-    def __init__(self, config: PipelineConfig, localiser: Any = None, correspondences: Any = None) -> None:
-        if config.mask not in MASK_MODES:
-            raise HoryonInputError(f"unknown mask mode {config.mask!r}; expected one of {list(MASK_MODES)}")
-        self.config = config
-        if localiser is None and config.crop not in LOCALISERS:
-            raise HoryonInputError(f"unknown crop mode {config.crop!r}; expected one of {sorted(LOCALISERS)}")
-        self._localiser = localiser  # built on first use: bad hints are refused before a model loads
-        self.correspondences = correspondences or make_correspondences(
-            config.correspondences, **config.correspondence_options
-        )
+    def __init__(
+        self,
+        config: PipelineConfig | None = None,
+        localiser: Any = None,
+        correspondences: Any = None,
+        cache_dir: str | None = None,
+    ) -> None:
+        self.config = config = config or PipelineConfig()
+        self._localisers: dict[str, Any] = {}
+        if localiser is not None:
+            self._localisers[config.localiser.method] = localiser
+        self.cache_dir = cache_dir
+        corr = config.correspondences
+        self.correspondences = correspondences or make_correspondences(corr.method, corr.options, device=config.device)
         if config.mask == "predicted" and not getattr(self.correspondences, "predicts_masks", False):
             raise HoryonInputError(
-                f"mask mode 'predicted' needs a method that predicts masks; {config.correspondences!r} does not "
-                "(use --mask oracle with given masks, or --mask none)"
+                f"mask mode 'predicted' needs a method that predicts masks; {corr.method!r} does not "
+                "(use mask 'oracle' with given masks, or 'none')"
             )
-        self.name = config.correspondences
+        native = getattr(self.correspondences, "crop_size_px", None) or getattr(self.correspondences, "crop_size", None)
+        self.crop_size_px = int(config.crop.size_px or native or DEFAULT_CROP_SIZE_PX)
+        self.name = corr.method
 
-    @property
-    def localiser(self) -> Any:
-        if self._localiser is None:
-            self._localiser = make_localiser(self.config.crop, **self.config.localiser_options)
-        return self._localiser
+    def localiser(self, name: str) -> Any:
+        """The localiser of crop mode ``name``, built on first use (bad hints are refused before a model loads)."""
+        if name not in self._localisers:
+            loc = self.config.localiser
+            options = loc.options if loc.method in (name, AUTO) else None
+            self._localisers[name] = make_localiser(name, options, device=self.config.device, cache_dir=self.cache_dir)
+        return self._localisers[name]
 
     # -- stages ---------------------------------------------------------------------------------
-    def _crop(self, frame: RGBDFrame, loc: Localisation, hint: ViewHint) -> CropView:
-        cfg = self.config
-        margin = getattr(self.localiser, "crop_margin", None) or cfg.crop_margin
-        crop: SquareCrop = square_crop_from_box(
-            loc.box_xywh, cfg.crop_size_px, (frame.width, frame.height), margin=margin, border=cfg.crop_border
-        )
-        mask = crop.apply(hint.mask, "nearest") if cfg.mask == "oracle" else None
+    def _crop(self, frame: RGBDFrame, box: Box, hint: ViewHint, localiser: Any, mask_mode: str) -> CropView:
+        cfg = self.config.crop
+        margin = getattr(localiser, "crop_margin", None) or cfg.margin
+        crop: SquareCrop = square_crop_from_box(box, self.crop_size_px, (frame.width, frame.height), margin=margin, border=cfg.border)
+        mask = crop.apply(hint.mask, "nearest") if mask_mode == "oracle" else None
         return CropView(frame=frame, crop=crop, rgb=crop.apply(frame.rgb, "linear"), mask=mask)
 
-    def _filter_mask(self, hint: ViewHint, predicted: np.ndarray | None) -> np.ndarray | None:
-        """The (H, W) mask the matches must fall in (None = no filter)."""
-        if self.config.mask == "oracle":
-            return hint.mask
-        if self.config.mask == "predicted":
-            return predicted
-        return None
-
-    def _check_hint(self, frame: RGBDFrame, hint: ViewHint, role: str) -> str:
+    @staticmethod
+    def _check_hint(frame: RGBDFrame, hint: ViewHint, role: str, mask_mode: str) -> str:
         """Validate a hint against its frame; return a failure reason ('' when usable)."""
         if hint.mask is not None:
             if hint.mask.shape != (frame.height, frame.width):
@@ -91,19 +105,56 @@ class PosePipeline:
                     f"{role} ({frame.name}): mask is {hint.mask.shape[1]}x{hint.mask.shape[0]}, "
                     f"image is {frame.width}x{frame.height}"
                 )
-            if self.config.mask == "oracle" and not hint.mask.any():
+            if mask_mode == "oracle" and not hint.mask.any():
                 return f"{role} ({frame.name}): the object mask is empty"
-        elif self.config.mask == "oracle":
+        elif mask_mode == "oracle":
             raise HoryonInputError(f"{role} ({frame.name}): mask mode 'oracle' needs a mask for this view (or use mask 'none')")
         return ""
 
-    def _localise(self, frame: RGBDFrame, prompt: str, hint: ViewHint, role: str) -> Localisation:
+    def _localise(self, localiser: Any, frame: RGBDFrame, prompt: str, hint: ViewHint, role: str) -> Localisation:
         try:
-            return self.localiser(frame, prompt, hint)
+            return localiser(frame, prompt, hint)
         except HoryonInputError as exc:
             raise HoryonInputError(f"{role}: {exc}") from exc
 
-    # -- PoseMethod -----------------------------------------------------------------------------
+    # -- entry points ---------------------------------------------------------------------------
+    def __call__(
+        self,
+        anchor: RGBDFrame,
+        query: RGBDFrame,
+        prompt: str,
+        anchor_box: Box | None = None,
+        query_box: Box | None = None,
+        anchor_mask: np.ndarray | None = None,
+        query_mask: np.ndarray | None = None,
+    ) -> PoseEstimate:
+        """T_A→Q (4×4 float64, metres) of the prompted object between two RGB-D frames.
+
+        Boxes are full-image ``(x, y, w, h)`` pixels, masks (H, W) bool; both are checked against
+        the frames. With crop mode ``auto`` (the default) a box or mask for both views gives crop
+        ``"box"`` (a mask's tight box when no box is given), otherwise the offline localiser finds
+        the object from the text in each view without one. With mask mode ``auto`` given masks
+        filter the matches. Failures come back as ``success=False`` with a reason; bad input
+        raises :class:`~horyon.errors.HoryonInputError`.
+        """
+        if not isinstance(anchor, RGBDFrame) or not isinstance(query, RGBDFrame):
+            raise HoryonInputError("anchor and query must be horyon.RGBDFrame objects")
+        if not isinstance(prompt, str) or not prompt.strip():
+            raise HoryonInputError(f"prompt must be a non-empty string naming the object, got {prompt!r}")
+        hints = [
+            ViewHint(
+                box_xywh=None if box is None else _check_box(box, frame, f"{side}_box"),
+                mask=None if m is None else _check_mask(m, frame, f"{side}_mask"),
+            )
+            for frame, box, m, side in ((anchor, anchor_box, anchor_mask, "anchor"), (query, query_box, query_mask, "query"))
+        ]
+        method = self.config.localiser.method
+        if method == "self" or (method == AUTO and auto_crop(*hints) == "self"):
+            for h in hints:  # a view with a mask keeps its mask's box; the localiser finds the others
+                if h.box_xywh is None and h.mask is not None:
+                    h.box_xywh = tuple(float(v) for v in box_from_mask(h.mask))
+        return self.estimate(anchor, query, prompt, hints[0], hints[1])
+
     def estimate(
         self,
         anchor: RGBDFrame,
@@ -112,25 +163,29 @@ class PosePipeline:
         anchor_hint: ViewHint | None = None,
         query_hint: ViewHint | None = None,
     ) -> PoseEstimate:
-        """T_A→Q (metres) for the prompted object; failures come back as ``success=False`` with a reason."""
+        """T_A→Q (metres) from already checked hints (the :class:`PoseMethod` form the evaluation calls)."""
         cfg = self.config
         hint_a, hint_q = anchor_hint or ViewHint(), query_hint or ViewHint()
+        crop_mode = auto_crop(hint_a, hint_q) if cfg.localiser.method == AUTO else cfg.localiser.method
+        mask_mode = auto_mask(hint_a, hint_q) if cfg.mask == AUTO else cfg.mask
         timings: dict[str, float] = {s: 0.0 for s in STAGES}
         for frame, hint, role in ((anchor, hint_a, "anchor"), (query, hint_q, "query")):
-            reason = self._check_hint(frame, hint, role)
+            reason = self._check_hint(frame, hint, role, mask_mode)
             if reason:
                 return PoseEstimate.failure(reason, timings_s=timings)
 
         with _timed(timings, "localise"):
-            loc_a = self._localise(anchor, prompt, hint_a, "anchor")
-            loc_q = self._localise(query, prompt, hint_q, "query")
+            localiser = self.localiser(crop_mode)
+            loc_a = self._localise(localiser, anchor, prompt, hint_a, "anchor")
+            loc_q = self._localise(localiser, query, prompt, hint_q, "query")
         for loc, role in ((loc_a, "anchor"), (loc_q, "query")):
             if loc.box_xywh is None:
                 return PoseEstimate.failure(f"{role}: {loc.reason or 'the object was not found'}", timings_s=timings)
         boxes = (loc_a.box_xywh, loc_q.box_xywh)
 
         with _timed(timings, "crop"):
-            view_a, view_q = self._crop(anchor, loc_a, hint_a), self._crop(query, loc_q, hint_q)
+            view_a = self._crop(anchor, loc_a.box_xywh, hint_a, localiser, mask_mode)
+            view_q = self._crop(query, loc_q.box_xywh, hint_q, localiser, mask_mode)
 
         with _timed(timings, "correspond"):
             cm = self.correspondences(view_a, view_q, prompt)
@@ -139,13 +194,12 @@ class PosePipeline:
             pred_a = None if cm.mask_anchor is None else crop_mask_to_full(view_a.crop, cm.mask_anchor, anchor.depth_m.shape)
             pred_q = None if cm.mask_query is None else crop_mask_to_full(view_q.crop, cm.mask_query, query.depth_m.shape)
             common = dict(boxes=boxes, mask_anchor=pred_a, mask_query=pred_q, timings_s=timings)
-            if cfg.mask == "predicted" and (pred_a is None or pred_q is None or not pred_a.any() or not pred_q.any()):
+            if mask_mode == "predicted" and (pred_a is None or pred_q is None or not pred_a.any() or not pred_q.any()):
                 return PoseEstimate.failure("the method predicted no object mask", **common)
+            filters = {"oracle": (hint_a.mask, hint_q.mask), "predicted": (pred_a, pred_q)}.get(mask_mode, (None, None))
             pix_a = crop_uv_to_full_pixels(view_a.crop, cm.uv_anchor)
             pix_q = crop_uv_to_full_pixels(view_q.crop, cm.uv_query)
-            keep = in_mask(self._filter_mask(hint_a, pred_a), pix_a) & in_mask(
-                self._filter_mask(hint_q, pred_q), pix_q
-            )
+            keep = in_mask(filters[0], pix_a) & in_mask(filters[1], pix_q)
             n_in_mask = int(keep.sum())
             lifted = lift_pixel_matches(pix_a[keep], pix_q[keep], np.asarray(cm.scores)[keep], anchor, query)
         n = len(lifted.scores)
@@ -159,17 +213,20 @@ class PosePipeline:
 
         from horyon.registration import register
 
+        reg_cfg = cfg.registration
         with _timed(timings, "register"):
             reg = register(
                 lifted.points_anchor_m,
                 lifted.points_query_m,
-                method=cfg.registration,
-                inlier_threshold_m=cfg.inlier_threshold_m,
-                **cfg.registration_options,
+                method=reg_cfg.method,
+                inlier_threshold_m=reg_cfg.inlier_threshold_m,
+                seed=reg_cfg.seed,
+                min_inliers=reg_cfg.min_inliers,
+                options=reg_cfg.options,
             )
         inliers = np.asarray(reg.inliers, dtype=bool)
         return PoseEstimate(
-            transform=np.asarray(reg.transform, dtype=np.float64) if reg.success else np.eye(4),
+            T_a2q_m=np.asarray(reg.transform, dtype=np.float64) if reg.success else np.eye(4),
             success=bool(reg.success),
             reason="" if reg.success else f"registration failed: {reg.reason}",
             n_inliers=int(inliers.sum()),
@@ -177,3 +234,44 @@ class PosePipeline:
             **matches,
             **common,
         )
+
+
+def estimate_pose(
+    anchor: RGBDFrame,
+    query: RGBDFrame,
+    prompt: str,
+    anchor_box: Box | None = None,
+    query_box: Box | None = None,
+    anchor_mask: np.ndarray | None = None,
+    query_mask: np.ndarray | None = None,
+    config: PipelineConfig | None = None,
+) -> PoseEstimate:
+    """Functional form of :class:`PoseEstimator`: ``PoseEstimator(config)(anchor, query, prompt, ...)``.
+
+    Build ``config`` with :func:`~horyon.pipeline.config.pipeline_config`, e.g.
+    ``pipeline_config(method="sift", overrides=["registration.max_seeds=32"])``.
+    """
+    return PoseEstimator(config)(anchor, query, prompt, anchor_box, query_box, anchor_mask, query_mask)
+
+
+def _check_box(box: Any, frame: RGBDFrame, what: str) -> Box:
+    try:
+        x, y, w, h = (float(v) for v in box)
+    except (TypeError, ValueError) as exc:
+        raise HoryonInputError(f"{what}: expected 4 numbers x,y,w,h, got {box!r}") from exc
+    if not np.all(np.isfinite([x, y, w, h])) or w <= 0 or h <= 0:
+        raise HoryonInputError(f"{what}: expected finite x,y,w,h with w,h > 0, got {box!r}")
+    W, H = frame.width, frame.height
+    if x < -0.5 or y < -0.5 or x + w > W + 0.5 or y + h > H + 0.5:
+        raise HoryonInputError(f"{what}: box x={x:g},y={y:g},w={w:g},h={h:g} lies (partly) outside the {W}x{H} image")
+    return (x, y, w, h)
+
+
+def _check_mask(mask: Any, frame: RGBDFrame, what: str) -> np.ndarray:
+    m = np.asarray(mask)
+    if m.shape != (frame.height, frame.width):
+        raise HoryonInputError(f"{what}: mask shape {m.shape} does not match the {frame.width}x{frame.height} image")
+    m = m.astype(bool)
+    if not m.any():
+        raise HoryonInputError(f"{what}: the mask is empty (no object pixel)")
+    return m

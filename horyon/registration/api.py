@@ -13,8 +13,9 @@ from horyon.registration.ransac import RansacOptions, ransac_register
 from horyon.registration.result import RegistrationResult
 from horyon.registration.sc2 import SC2Options, sc2_register
 
-METHODS = ("kabsch", "ransac", "sc2")
-_OPTIONS = {"kabsch": None, "ransac": RansacOptions, "sc2": SC2Options}
+#: Registration methods and their options dataclasses (None: takes none).
+OPTIONS: dict[str, type | None] = {"kabsch": None, "ransac": RansacOptions, "sc2": SC2Options}
+METHODS = tuple(OPTIONS)
 # Relative spread below which points count as collinear (second / first singular value).
 COLLINEAR_RATIO = 1e-3
 
@@ -55,8 +56,12 @@ def _collinear(points: torch.Tensor) -> bool:
     return bool(s[0] <= 1e-12 or s[1] <= COLLINEAR_RATIO * s[0])
 
 
-def _make_options(method: str, options: dict):
-    cls = _OPTIONS[method]
+def _make_options(method: str, options: dict, given: object = None):
+    cls = OPTIONS[method]
+    if given is not None:
+        if options or not isinstance(given, cls or type(None)):
+            raise HoryonInputError(f"register(method={method!r}): options must be one {getattr(cls, '__name__', 'None')}, got {given!r} and {sorted(options)}")
+        return given
     if cls is None:
         if options:
             raise HoryonInputError(f"register(method='kabsch') takes no options, got {sorted(options)}")
@@ -76,7 +81,8 @@ def register(
     weights: np.ndarray | torch.Tensor | None = None,
     seed: int = 0,
     min_inliers: int | None = None,
-    **options,
+    options: SC2Options | RansacOptions | None = None,
+    **option_values,
 ) -> RegistrationResult:
     """Estimate the rigid transform mapping ``points_a`` onto ``points_q``.
 
@@ -95,7 +101,8 @@ def register(
         seed: seed of the random choices (RANSAC samples, subsampling of large N).
         min_inliers: fewest inliers for success (default 3 for ``kabsch``, ``min(N, 6)`` otherwise:
             a robust method always explains its own minimal sample, so 3 proves nothing).
-        **options: method options (see the dataclasses above); unknown names raise.
+        options: the method's options dataclass, or
+        **option_values: its fields by name (see the dataclasses above); unknown names raise.
 
     Returns:
         :class:`RegistrationResult`. Degenerate input (fewer than 3 points, non-finite values,
@@ -112,7 +119,7 @@ def register(
     if not (isinstance(inlier_threshold_m, (int, float)) and np.isfinite(inlier_threshold_m) and inlier_threshold_m > 0):
         raise HoryonInputError(f"inlier_threshold_m must be a positive number (metres), got {inlier_threshold_m!r}")
     w = None if weights is None else _as_weights(weights, n).to(a.device)
-    opts = _make_options(method, options)
+    opts = _make_options(method, option_values, options)
     if min_inliers is None:
         min_inliers = 3 if method == "kabsch" else min(n, 6)
     min_inliers = max(3, int(min_inliers))

@@ -33,8 +33,8 @@ class BenchmarkOptions:
     pairs_per_dataset: int = 2000
     seed: int = 0
     min_visib: float = 0.5
-    checkpoint: str | None = None
-    detector: str | None = None
+    overrides: list[str] = field(default_factory=list)  # pipeline keys, as --set key=value
+    device: str = "cpu"
     shard: tuple[int, int] | None = None
     limit: int | None = None
     overwrite: bool = False
@@ -130,7 +130,7 @@ def run_benchmark(opts: BenchmarkOptions) -> dict:
             eval_opts = EvalOptions(
                 dataset=Path(dataset.root), pairs=pairs_path, out=ddir / sub, method=opts.method,
                 split=suite.split, crop=opts.crop, mask=opts.mask, prompt_type=opts.prompt_type,
-                prompts=prompts_path, checkpoint=opts.checkpoint, detector=opts.detector, shard=opts.shard,
+                prompts=prompts_path, overrides=list(opts.overrides), device=opts.device, shard=opts.shard,
                 limit=opts.limit, overwrite=opts.overwrite, progress=opts.progress,
             )
             results = run_evaluation(eval_opts, dataset=dataset)
@@ -164,7 +164,7 @@ def benchmark_table(outcomes: list[DatasetOutcome], opts: BenchmarkOptions) -> d
     config = {
         "method": opts.method, "crop": opts.crop, "mask": opts.mask, "prompt_type": opts.prompt_type,
         "pairs_per_dataset": opts.pairs_per_dataset, "seed": opts.seed, "min_visib": opts.min_visib,
-        "checkpoint": opts.checkpoint, "detector": opts.detector,
+        "overrides": list(opts.overrides),
         "shard": None if opts.shard is None else f"{opts.shard[0]}/{opts.shard[1]}", "limit": opts.limit,
     }
     return {"config": config, "datasets": rows, "average": average}

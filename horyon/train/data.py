@@ -14,7 +14,6 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any, Iterable
 
 import numpy as np
@@ -24,7 +23,7 @@ from horyon.data.base import PoseDataset
 from horyon.data.pairs import PAIR_HEADER, Pair
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import SquareCrop, box_from_mask, square_crop_from_box
-from horyon.geometry.pose import invert_pose
+from horyon.core.units import pose_mm_to_m, relative_pose
 from horyon.train.augment import flip_intrinsics, flip_maps, photometric
 from horyon.train.config import AugmentConfig, DataConfig
 
@@ -107,9 +106,7 @@ class ViewLoader:
 
 def relative_pose_m(T_a_m2c_mm: np.ndarray, T_q_m2c_mm: np.ndarray) -> np.ndarray:
     """T_A→Q (4×4 float64, translation in metres) from two model→camera poses in mm."""
-    T = np.asarray(T_q_m2c_mm, dtype=np.float64) @ invert_pose(T_a_m2c_mm)
-    T[:3, 3] /= 1000.0
-    return T
+    return pose_mm_to_m(relative_pose(T_a_m2c_mm, T_q_m2c_mm))
 
 
 def pair_matches(

@@ -1,6 +1,6 @@
 """The pictures people look at: pose overlay (the paper's Fig. 3), matches, masks.
 
-Poses: ``T_a2q_m`` is T_A→Q with translation in metres (as :class:`~horyon.pipeline.api.PoseEstimate`),
+Poses: ``T_a2q_m`` is T_A→Q with translation in metres (as :class:`~horyon.core.contracts.PoseEstimate`),
 ``T_a_m2c_mm`` the object model's pose in the anchor camera in mm (BOP), meshes in mm.
 """
 
@@ -14,18 +14,13 @@ import numpy as np
 from horyon.geometry.camera import backproject_depth_map, project_points, transform_points
 from horyon.geometry.crop import SquareCrop, full_crop, square_crop_from_box
 from horyon.io.images import write_png
-from horyon.pipeline.api import PoseEstimate
+from horyon.core.contracts import PoseEstimate
+from horyon.core.units import pose_m_to_mm
 from horyon.render.raycast import Mesh, Renderer
 from horyon.scene import RGBDFrame
 from horyon.viz.draw import CYAN, GREEN, RED, YELLOW, coordinate_colours, darken, label, side_by_side, splat_points, tint_mask
 
 MAX_LINES = 300
-
-
-def _metres_to_mm(T_m: np.ndarray) -> np.ndarray:
-    T = np.array(T_m, dtype=np.float64)
-    T[:3, 3] *= 1000.0
-    return T
 
 
 def render_model_coordinates(mesh_mm: Mesh, T_m2c_mm: np.ndarray, frame: RGBDFrame) -> tuple[np.ndarray, np.ndarray]:
@@ -40,7 +35,7 @@ def render_model_coordinates(mesh_mm: Mesh, T_m2c_mm: np.ndarray, frame: RGBDFra
 
 
 def _overlay_mesh(query: RGBDFrame, T_a2q_m: np.ndarray, mesh_mm: Mesh, T_a_m2c_mm: np.ndarray) -> np.ndarray:
-    T_q = _metres_to_mm(T_a2q_m) @ np.asarray(T_a_m2c_mm, dtype=np.float64)
+    T_q = pose_m_to_mm(T_a2q_m) @ np.asarray(T_a_m2c_mm, dtype=np.float64)
     hit, coords = render_model_coordinates(mesh_mm, T_q, query)
     image = darken(query.rgb)
     lo, hi = mesh_mm.vertices.min(axis=0), mesh_mm.vertices.max(axis=0)
@@ -97,7 +92,7 @@ def pose_overlay(
         draw = lambda T: _overlay_points(query, T, points)  # noqa: E731
     box_q = estimate.boxes[1] if estimate.boxes else None
     if estimate.success:
-        left = label(with_inset(draw(estimate.transform), box_q), f"estimate ({estimate.n_inliers}/{estimate.n_matches} inliers)", GREEN)
+        left = label(with_inset(draw(estimate.T_a2q_m), box_q), f"estimate ({estimate.n_inliers}/{estimate.n_matches} inliers)", GREEN)
     else:
         left = label(darken(query.rgb), f"failed: {estimate.reason}"[:90], RED)
     if T_gt_a2q_m is None:

@@ -2,7 +2,7 @@
 
 Built on HF ``transformers`` (``GroundingDinoModel``), loaded from a local folder or a hub id
 (``HoryonConfig.gdino_name_or_path``, shared with the ``gdino`` localiser through
-:func:`horyon.localise.hub.load_grounding_dino`), or randomly initialised from
+:func:`horyon.weights.gdino.load_grounding_dino`), or randomly initialised from
 ``HoryonConfig.gdino_config`` (tiny test configs). All weights are frozen.
 
 Maps for a crop of side S (Swin-T channel counts in brackets):
@@ -79,7 +79,7 @@ def _resolve_gdino(source: Any, tokenizer: Any) -> tuple[nn.Module, Any, tuple, 
     elif isinstance(source, GroundingDinoConfig):
         model = GroundingDinoModel(source)
     elif getattr(source, "gdino_name_or_path", None):
-        from horyon.localise.hub import load_grounding_dino
+        from horyon.weights.gdino import load_grounding_dino
 
         loaded = load_grounding_dino(source.gdino_name_or_path)
         model = loaded.detector.model

@@ -1,5 +1,9 @@
 """The contract between the pose pipeline, its callers (CLI, evaluation) and its stages.
 
+Stage flow: localise (full image → :class:`Localisation`) → crop (:class:`CropView`) → correspond
+(:class:`CropMatches`) → mask filter → lift → register (:class:`PoseEstimate`). Every stage
+imports these types from here, never from the pipeline that assembles them.
+
 Poses here are T_A→Q, 4×4 float64, translation in **metres** (depth is metres).
 """
 
@@ -10,6 +14,7 @@ from typing import Protocol
 
 import numpy as np
 
+from horyon.geometry.crop import SquareCrop
 from horyon.scene import RGBDFrame
 
 
@@ -28,7 +33,7 @@ LOW_CONFIDENCE_INLIERS = 15
 class PoseEstimate:
     """Result of one anchor/query estimate."""
 
-    transform: np.ndarray  # 4×4 float64 T_A→Q, metres
+    T_a2q_m: np.ndarray  # 4×4 float64 T_A→Q, translation in metres
     success: bool
     reason: str = ""
     n_matches: int = 0
@@ -43,7 +48,12 @@ class PoseEstimate:
 
     @classmethod
     def failure(cls, reason: str, **kwargs) -> "PoseEstimate":
-        return cls(transform=np.eye(4), success=False, reason=reason, **kwargs)
+        return cls(T_a2q_m=np.eye(4), success=False, reason=reason, **kwargs)
+
+    @property
+    def transform(self) -> np.ndarray:
+        """Alias of :attr:`T_a2q_m`."""
+        return self.T_a2q_m
 
     @property
     def low_confidence(self) -> bool:
@@ -61,3 +71,48 @@ class PoseMethod(Protocol):
     def estimate(
         self, anchor: RGBDFrame, query: RGBDFrame, prompt: str, anchor_hint: ViewHint, query_hint: ViewHint
     ) -> PoseEstimate: ...
+
+
+@dataclass
+class Localisation:
+    """A localiser's answer: the object's box in full-image pixels, or None with the reason."""
+
+    box_xywh: tuple[float, float, float, float] | None
+    score: float = 1.0
+    reason: str = ""
+
+
+class Localiser(Protocol):
+    name: str
+
+    def __call__(self, frame: RGBDFrame, prompt: str, hint: ViewHint) -> Localisation: ...
+
+
+@dataclass
+class CropView:
+    """One view after localisation and cropping."""
+
+    frame: RGBDFrame  # the full frame (depth and K for lifting)
+    crop: SquareCrop
+    rgb: np.ndarray  # (S, S, 3) uint8, the resized crop
+    mask: np.ndarray | None  # (S, S) bool hint mask mapped into the crop, None when unknown
+
+
+@dataclass
+class CropMatches:
+    """Correspondences between two crops, in continuous crop coordinates."""
+
+    uv_anchor: np.ndarray  # (N, 2) float64
+    uv_query: np.ndarray  # (N, 2) float64
+    scores: np.ndarray  # (N,) float, higher = better
+    mask_anchor: np.ndarray | None = None  # (S, S) bool predicted by the stage, None = not predicted
+    mask_query: np.ndarray | None = None
+
+
+class Correspondences(Protocol):
+    """Describe + match: SIFT†, XFeat†, or the Horyon model's dense features."""
+
+    name: str
+    predicts_masks: bool
+
+    def __call__(self, anchor: CropView, query: CropView, prompt: str) -> CropMatches: ...

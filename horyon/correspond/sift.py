@@ -2,42 +2,32 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import cv2
 import numpy as np
 
-from horyon.describe.common import dilate_mask
+from horyon.core.config import with_overrides
+from horyon.correspond.config import SiftConfig
+from horyon.correspond.masks import dilate_mask
 from horyon.match.sparse import ratio_test_matches
-from horyon.pipeline.stages import CropMatches, CropView
+from horyon.core.contracts import CropMatches, CropView
 
 
 class SiftCorrespondences:
-    """Describe + match with SIFT.
-
-    Args:
-        ratio: Lowe's ratio-test threshold (0.8 as in Lowe 2004).
-        n_features: cap on keypoints per crop (0 = OpenCV's unlimited).
-        contrast_threshold: DoG contrast threshold. 0.005, not OpenCV's 0.04: object crops are small and weakly
-            textured; on the first 100 lmo-s2 dev pairs (oracle crop + mask) AR went 5.2 → 15.8.
-        restrict_to_mask: detect only inside the view's mask (dilated by ``mask_dilate_px``) when the
-            pipeline passes one, so the ratio test compares object keypoints with object keypoints.
-    """
+    """Describe + match with SIFT; options in :class:`~horyon.correspond.config.SiftConfig`
+    (given as ``config`` and/or keyword overrides)."""
 
     name = "sift"
     predicts_masks = False
     uses_prompt = False  # whether the text changes the matches
 
-    def __init__(
-        self,
-        ratio: float = 0.8,
-        n_features: int = 0,
-        contrast_threshold: float = 0.005,
-        restrict_to_mask: bool = True,
-        mask_dilate_px: int = 4,
-    ) -> None:
-        self.ratio = float(ratio)
-        self.restrict_to_mask = bool(restrict_to_mask)
-        self.mask_dilate_px = int(mask_dilate_px)
-        self.sift = cv2.SIFT_create(nfeatures=int(n_features), contrastThreshold=float(contrast_threshold))
+    def __init__(self, config: SiftConfig | None = None, **overrides: Any) -> None:
+        self.config = cfg = with_overrides(config or SiftConfig(), overrides, "sift")
+        self.ratio = float(cfg.ratio)
+        self.restrict_to_mask = bool(cfg.restrict_to_mask)
+        self.mask_dilate_px = int(cfg.mask_dilate_px)
+        self.sift = cv2.SIFT_create(nfeatures=int(cfg.n_features), contrastThreshold=float(cfg.contrast_threshold))
 
     def _describe(self, view: CropView) -> tuple[np.ndarray, np.ndarray]:
         """(K, 2) continuous crop coordinates and (K, 128) float32 descriptors."""

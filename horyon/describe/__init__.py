@@ -1,1 +1,0 @@
-"""Sparse describe + match stages of the training-free baselines (SIFT†, XFeat†)."""
