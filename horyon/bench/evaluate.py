@@ -20,14 +20,8 @@ HELP = "pairs/s of scoring external poses with the BOP metrics (VSD rendering in
 TARGET_PAIRS_PER_S = 20.0
 
 
-def default_dataset() -> Path:
-    import horyon
-
-    return Path(horyon.__file__).resolve().parents[1].parent / "shared" / "data" / "lmo-s2"
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--dataset", default=None, help="BOP dataset folder (default ../shared/data/lmo-s2)")
+    parser.add_argument("--dataset", required=True, help="BOP dataset folder (e.g. lmo-s2)")
     parser.add_argument("--split", default="test")
     parser.add_argument("--n", type=int, default=300, help="pairs to score (default 300)")
     parser.add_argument("--seed", type=int, default=0)
@@ -59,7 +53,7 @@ def run(args: argparse.Namespace) -> int:
     from horyon.errors import HoryonInputError
     from horyon.evaluate.runner import EvalOptions, read_per_pair, run_evaluation, write_predictions
 
-    root = Path(args.dataset) if args.dataset else default_dataset()
+    root = Path(args.dataset)
     if not root.is_dir():
         raise HoryonInputError(f"bench evaluate: dataset not found at {root} (pass --dataset)")
     dataset = BopDataset(root, split=args.split)

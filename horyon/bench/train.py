@@ -2,7 +2,7 @@
 ``--overfit``: the overfitting check (a few pairs, a few hundred steps, validation on the same pairs).
 
 Both go through the real recipe code (:func:`horyon.train.run.train`, Lightning included) on a BOP
-dataset (default ``../shared/data/lmo-s2``, split ``test``). Throughput counts every step's wall time,
+dataset (``--dataset``, split ``test``). Throughput counts every step's wall time,
 data loading included, after ``--warmup`` steps; the one-off cache build is reported apart. The process
 CPU time per step is printed too: on a shared machine it is the better measure of the cost
 (with ``--threads 1`` it equals the wall time on an idle core).
@@ -18,11 +18,10 @@ from pathlib import Path
 
 NAME = "train"
 HELP = "training throughput (pairs/s) with/without encoder caching; --overfit runs the overfitting check"
-DEFAULT_DATASET = Path(__file__).resolve().parents[2].parent / "shared" / "data" / "lmo-s2"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--dataset", default=str(DEFAULT_DATASET), help="BOP dataset root (default ../shared/data/lmo-s2)")
+    p.add_argument("--dataset", required=True, help="BOP dataset root (e.g. lmo-s2)")
     p.add_argument("--split", default="test")
     p.add_argument("--crop", type=int, default=192, help="crop size S (features at S/2)")
     p.add_argument("--batch-size", type=int, default=4, help="pairs per step")

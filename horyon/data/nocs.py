@@ -216,10 +216,10 @@ class Real275Dataset(PoseDataset):
         return ObjectInfo(obj_id=obj_id, diameter_mm=mesh.diameter, symmetries_continuous=sym)
 
     def prompts(self) -> dict[int, dict[str, str]]:
-        """Shipped REAL275 prompts keyed by this folder's obj_ids (see :mod:`horyon.suites`)."""
-        from horyon.suites import load_suite_prompts
+        """Shipped REAL275 prompts keyed by this folder's obj_ids (:func:`~horyon.data.prompts.shipped_prompts`)."""
+        from horyon.data.prompts import shipped_prompts
 
-        by_name = load_suite_prompts("real275")
+        by_name = shipped_prompts("real275") or {}
         out = {}
         for obj_id in self.object_ids():
             name = self.object_name(obj_id)

@@ -76,3 +76,10 @@ class Prompts:
 def load_prompts(path: str | Path) -> Prompts:
     """Read a prompts.json file (see :class:`Prompts`)."""
     return Prompts.from_file(path)
+
+
+def shipped_prompts(name: str) -> dict | None:
+    """The prompt table shipped for dataset ``name`` (``horyon/data/prompt_tables/<name>.json``; keys as in
+    the file: obj_id strings, or model names), or None when none ships."""
+    path = Path(__file__).resolve().parent / "prompt_tables" / f"{name}.json"
+    return json.loads(path.read_text(encoding="utf-8")) if path.is_file() else None

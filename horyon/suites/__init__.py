@@ -15,6 +15,7 @@ from importlib import resources
 from pathlib import Path
 
 from horyon.data.base import PoseDataset
+from horyon.data.prompts import shipped_prompts
 from horyon.errors import HoryonInputError
 
 
@@ -91,17 +92,10 @@ def get_suite(name: str) -> SuiteDataset:
     return SUITES[name]
 
 
-def suite_prompts_path(name: str) -> Path | None:
-    """Path of the shipped prompts file of a suite dataset, or None when none ships."""
-    ref = resources.files("horyon.suites") / "prompts" / f"{name}.json"
-    path = Path(str(ref))
-    return path if path.is_file() else None
-
-
 def load_suite_prompts(name: str) -> dict:
-    """The shipped prompts of a suite dataset (keys as in the file: obj_id strings, or model names)."""
-    path = suite_prompts_path(name)
-    if path is None:
-        suite = get_suite(name)
-        raise HoryonInputError(f"no prompts ship for {name}: {suite.prompts_source}")
-    return json.loads(path.read_text())
+    """The shipped prompts of a suite dataset (:func:`horyon.data.prompts.shipped_prompts`), or an error
+    saying where its prompts come from."""
+    table = shipped_prompts(name)
+    if table is None:
+        raise HoryonInputError(f"no prompts ship for {name}: {get_suite(name).prompts_source}")
+    return table
