@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from horyon.train.config import AugmentConfig, DataConfig
-from horyon.train.data import PairDataset, ViewLoader, collate_pairs, count_matches, pair_refs
+from horyon.train.data import PairDataset, ViewLoader, collate_pairs, count_matches
 from horyon.train.metrics import lift_flat
 
 CROP = 64
@@ -20,7 +20,7 @@ def lmo(lmo_s2_root):
     from horyon.data.pairs import make_pairs
 
     ds = BopDataset(lmo_s2_root, "test")
-    return ds, pair_refs(make_pairs(ds, 6, seed=3, min_visib=0.5))
+    return ds, list(make_pairs(ds, 6, seed=3, min_visib=0.5))
 
 
 def _dataset(lmo, augment=None, train=True, features=None, views=None, **data):

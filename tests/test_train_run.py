@@ -11,7 +11,7 @@ import torch
 from horyon.errors import HoryonInputError
 from horyon.train.augment import flip_maps
 from horyon.train.config import AugmentConfig, CacheConfig, DataConfig, load_train_config
-from horyon.train.data import PairDataset, ViewLoader, collate_pairs, pair_refs, view_key
+from horyon.train.data import PairDataset, ViewLoader, collate_pairs, view_key
 from horyon.train.metrics import lift_flat
 
 CROP = 64
@@ -24,7 +24,7 @@ def lmo(lmo_s2_root):
     from horyon.data.pairs import make_pairs
 
     ds = BopDataset(lmo_s2_root, "test")
-    return ds, pair_refs(make_pairs(ds, 2, seed=3, min_visib=0.5))
+    return ds, list(make_pairs(ds, 2, seed=3, min_visib=0.5))
 
 
 @pytest.fixture(scope="module")

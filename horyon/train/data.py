@@ -27,19 +27,6 @@ from horyon.core.units import pose_mm_to_m, relative_pose
 from horyon.train.augment import flip_intrinsics, flip_maps, photometric
 from horyon.train.config import AugmentConfig, DataConfig
 
-# A training pair is a pair-list row (:class:`horyon.data.pairs.Pair`).
-PairRef = Pair
-
-
-def pair_refs(pairs: Iterable[Any]) -> list[PairRef]:
-    """Pairs of :mod:`horyon.data.pairs` (or dicts with the pair-list fields) → :class:`PairRef`."""
-    out = []
-    for p in pairs:
-        get = p.get if isinstance(p, dict) else (lambda k, p=p: getattr(p, k))
-        out.append(PairRef(*(int(get(k)) for k in PAIR_HEADER)))
-    return out
-
-
 def view_key(view: tuple[int, int, int]) -> str:
     """Stable string key of a (scene, image, instance) view, e.g. ``"2-10-3"``."""
     return "-".join(str(int(v)) for v in view)
@@ -139,7 +126,7 @@ class PairDataset(torch.utils.data.Dataset):
     def __init__(
         self,
         views: ViewLoader | Any,
-        pairs: list[PairRef],
+        pairs: list[Pair],
         prompts: dict[int, dict[str, str]],
         data: DataConfig,
         augment: AugmentConfig | None,

@@ -43,7 +43,6 @@ class HoryonTrainModule(L.LightningModule):
         lr: float = 1e-4,
         weight_decay: float = 5e-4,
         lr_min: float = 1e-5,
-        total_steps: int = 1000,
         precision_threshold_m: float = 0.01,
         match_max_distance: float = 0.25,
         max_matches: int = 2000,
@@ -191,7 +190,7 @@ class HoryonTrainModule(L.LightningModule):
     def configure_optimizers(self):
         hp = self.hparams
         opt = torch.optim.Adam(self.model.trainable_parameters(), lr=hp.lr, weight_decay=hp.weight_decay)
-        total = max(1, int(hp.total_steps))
+        total = max(1, int(self.trainer.estimated_stepping_batches))  # the cosine schedule's length
         ratio = hp.lr_min / hp.lr
 
         def cosine(step: int) -> float:

@@ -27,7 +27,8 @@ import yaml
 from horyon.errors import HoryonInputError
 from horyon.io.images import atomic_write_text
 from horyon.train.config import TrainConfig
-from horyon.train.data import PairDataset, PairRef, ViewLoader, count_matches, pair_refs
+from horyon.data.pairs import Pair
+from horyon.train.data import PairDataset, ViewLoader, count_matches
 
 HEAD_FILE = "horyon-head.safetensors"
 LAST_CKPT = "last.ckpt"
@@ -63,26 +64,26 @@ def _world_size(cfg: TrainConfig) -> int:
     return n * max(1, cfg.trainer.num_nodes)
 
 
-def _write_pairs_csv(path: Path, pairs: list[PairRef]) -> None:
-    from horyon.data.pairs import Pair, write_pairs
+def _write_pairs_csv(path: Path, pairs: list[Pair]) -> None:
+    from horyon.data.pairs import write_pairs
 
-    write_pairs(path, [Pair(p.pair_id, p.scene_a, p.im_a, p.inst_a, p.scene_q, p.im_q, p.inst_q, p.obj_id) for p in pairs])
+    write_pairs(path, pairs)
 
 
-def select_pairs(cfg: TrainConfig, dataset) -> tuple[list[PairRef], list[PairRef]]:
+def select_pairs(cfg: TrainConfig, dataset) -> tuple[list[Pair], list[Pair]]:
     """(train, val) pairs from the recipe: a pair list or freshly drawn pairs, split seeded."""
     from horyon.data.pairs import make_pairs, read_pairs
 
     d = cfg.data
     shipped = Path(d.root) / "pairs.csv"  # `horyon synth` writes one
     if d.pairs:
-        pairs = pair_refs(read_pairs(d.pairs))
+        pairs = read_pairs(d.pairs)
     elif shipped.is_file():
-        pairs = pair_refs(read_pairs(shipped))[: d.num_pairs]
+        pairs = read_pairs(shipped)[: d.num_pairs]
     else:
-        pairs = pair_refs(make_pairs(dataset, d.num_pairs, seed=cfg.seed, min_visib=d.min_visib_fract))
+        pairs = make_pairs(dataset, d.num_pairs, seed=cfg.seed, min_visib=d.min_visib_fract)
     if d.val_pairs:
-        val = pair_refs(read_pairs(d.val_pairs))
+        val = read_pairs(d.val_pairs)
     elif d.val_on_train:
         val = pairs[: d.max_val_pairs]
     else:
@@ -108,8 +109,8 @@ def prepare(cfg: TrainConfig, model, out: Path, progress: bool = True) -> Prepar
     train_csv, val_csv = out / "pairs_train.csv", out / "pairs_val.csv"
     dropped = 0
     if train_csv.is_file():
-        train_pairs = pair_refs(read_pairs(train_csv))
-        val_pairs = pair_refs(read_pairs(val_csv)) if val_csv.is_file() else []
+        train_pairs = read_pairs(train_csv)
+        val_pairs = read_pairs(val_csv) if val_csv.is_file() else []
     else:
         train_pairs, val_pairs = select_pairs(cfg, dataset)
         probe = PairDataset(loader, train_pairs + val_pairs, prompts, cfg.data, None, max_matches, train=False)
@@ -185,20 +186,19 @@ def train(cfg: TrainConfig, resume: bool = False, progress: bool = True, extra_c
 
     t0 = time.perf_counter()
     out = Path(cfg.output_dir)
-    ckpt = _check_run_dir(cfg, out, resume)
-    out.mkdir(parents=True, exist_ok=True)
+    if _is_rank_zero():
+        ckpt = _check_run_dir(cfg, out, resume)
+        out.mkdir(parents=True, exist_ok=True)
+    else:  # a DDP worker Lightning re-launched: rank 0 has checked and created the folder already
+        ckpt = out / "checkpoints" / LAST_CKPT if resume else None
     L.seed_everything(cfg.seed, workers=True, verbose=False)
     model_cfg = HoryonConfig.from_dict(cfg.model)
     loss_cfg = LossConfig.from_dict(cfg.loss)
 
-    # total_steps is only known after preparing the pairs; the module is built with a placeholder first.
     module = HoryonTrainModule(model_cfg.to_dict(), loss_cfg.to_dict(), cfg.optim.lr, cfg.optim.weight_decay,
-                               cfg.optim.lr_min, 1, seed=cfg.seed, max_matches=loss_cfg.max_matches, encoder=encoder,
+                               cfg.optim.lr_min, seed=cfg.seed, max_matches=loss_cfg.max_matches, encoder=encoder,
                                ema_decay=cfg.optim.ema_decay, ema_start_step=cfg.optim.ema_start_step)
     prep = prepare(cfg, module.model, out, progress)
-    steps_per_epoch = math.ceil(len(prep.train_set) / (cfg.optim.batch_size * _world_size(cfg)))
-    total = cfg.optim.max_steps if cfg.optim.max_steps > 0 else cfg.optim.max_epochs * steps_per_epoch
-    module.hparams.total_steps = int(total)
     if resume and (out / "history.json").is_file():
         module.history = json.loads((out / "history.json").read_text())
     if _is_rank_zero() and not resume:
