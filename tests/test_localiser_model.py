@@ -19,7 +19,7 @@ def test_config_checks_and_round_trip():
     for bad in ({"image_size": 100}, {"fusion_dim": 18}, {"decoder_channels": (8, 8, 8)}):
         with pytest.raises(HoryonInputError):
             LocaliserConfig(**{**TINY, **bad})
-    with pytest.raises(HoryonInputError, match="unknown keys"):
+    with pytest.raises(HoryonInputError, match="unknown key"):
         LocaliserConfig.from_dict({"image_sise": 64})
 
 

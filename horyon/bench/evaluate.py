@@ -2,7 +2,7 @@
 
 Poses are the ground truth perturbed by a random rotation and translation (so no metric takes a
 shortcut on most pairs), written as predictions.csv and scored by the same runner as
-``horyon evaluate --poses``. Target (issue 3): ≥ 20 pairs/s on 2 cores.
+``horyon evaluate --poses``. Target: ≥ 20 pairs/s on 2 cores.
 """
 
 from __future__ import annotations

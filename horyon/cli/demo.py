@@ -7,7 +7,8 @@ import argparse
 import time
 from pathlib import Path
 
-from horyon.pipeline.registry import DEFAULT_METHOD
+from horyon.data.prompts import PROMPT_TYPES
+from horyon.pipeline.registry import CORRESPONDENCES, DEFAULT_METHOD
 
 DEMO_SPLIT = "train"
 
@@ -28,8 +29,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "and writes the overlay and matches pictures.",
     )
     p.add_argument("--out", default="./horyon-demo", help="folder for the pictures (default ./horyon-demo)")
-    p.add_argument("--method", default=DEFAULT_METHOD, help=f"pose method (default {DEFAULT_METHOD})")
-    p.add_argument("--prompt-type", default="standard", choices=["standard", "generic", "no_name", "misleading"],
+    p.add_argument("--method", default=DEFAULT_METHOD, choices=sorted(CORRESPONDENCES), help=f"pose method (default {DEFAULT_METHOD})")
+    p.add_argument("--prompt-type", default="standard", choices=PROMPT_TYPES,
                    help="which prompt variant to give the method (default standard)")
     p.add_argument("--pair", type=int, default=0, help="pair_id in the sample's pairs.csv (default 0)")
     p.add_argument("--data", help="a folder written by `horyon synth` to use instead of the shipped sample")

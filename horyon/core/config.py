@@ -216,7 +216,11 @@ def _coerce(value: Any, hint: Any, where: str, key: str) -> Any:
             value = [value]
         if not isinstance(value, (list, tuple)):
             raise HoryonInputError(f"{where}: {key}: expected a list, got {value!r}")
-        item = args[0] if args and (origin is list or (len(args) == 2 and args[1] is Ellipsis)) else Any
+        if origin is tuple and args and args[-1] is not Ellipsis:
+            if len(value) != len(args):
+                raise HoryonInputError(f"{where}: {key}: expected {len(args)} values, got {list(value)!r}")
+            return tuple(_coerce(v, a, where, f"{key}[{i}]") for i, (v, a) in enumerate(zip(value, args)))
+        item = args[0] if args else Any
         items = [_coerce(v, item, where, f"{key}[{i}]") for i, v in enumerate(value)]
         return items if origin is list else tuple(items)
     if origin is dict or hint is dict:

@@ -6,22 +6,10 @@ import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
+from horyon.core.config import from_dict
 from horyon.errors import HoryonInputError
 
 FAMILIES = ("lite", "gdino")
-
-
-def _from_dict(cls: type, data: dict[str, Any], what: str):
-    names = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(data) - set(names))
-    if unknown:
-        raise HoryonInputError(f"{what}: unknown keys {unknown}; expected some of {sorted(names)}")
-    kwargs = {}
-    for key, value in data.items():
-        default = names[key].default
-        # JSON has no tuples: restore tuple-valued fields.
-        kwargs[key] = tuple(value) if isinstance(default, tuple) and isinstance(value, list) else value
-    return cls(**kwargs)
 
 
 @dataclass
@@ -91,7 +79,7 @@ class HoryonConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "HoryonConfig":
-        return _from_dict(cls, data, "HoryonConfig")
+        return from_dict(cls, data, "HoryonConfig")
 
 
 @dataclass
@@ -123,4 +111,4 @@ class LossConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "LossConfig":
-        return _from_dict(cls, data, "LossConfig")
+        return from_dict(cls, data, "LossConfig")

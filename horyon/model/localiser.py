@@ -76,9 +76,9 @@ class LocaliserConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "LocaliserConfig":
-        from horyon.model.config import _from_dict
+        from horyon.core.config import from_dict
 
-        return _from_dict(cls, data, "LocaliserConfig")
+        return from_dict(cls, data, "LocaliserConfig")
 
 
 @dataclass

@@ -9,9 +9,7 @@ generic prompt from the official object list. Users override any of it with ``--
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass
-from importlib import resources
 from pathlib import Path
 
 from horyon.data.base import PoseDataset

@@ -264,7 +264,7 @@ def readme_text(cfg: SynthConfig, objects: list[SynthObject], command: str, n_pa
         " (distractors occlude). Poses: cam_R_m2c (row-major), cam_t_m2c (mm); scene_camera.json also stores the"
         " world→camera pose (cam_R_w2c, cam_t_w2c; world z up, support plane z = 0).", "",
         "Pixel convention: pixel (u, v) is sampled by one ray through (u + 0.5, v + 0.5).", "",
-        f"prompts.json: name, standard, generic, no_name, misleading per obj_id; colour words were computed from the "
+        "prompts.json: name, standard, generic, no_name, misleading per obj_id; colour words were computed from the "
         "object's rendered pixels (objects.json gives the colour fractions, material, pattern, shape and size class).",
         f"pairs.csv: {n_pairs} anchor/query pairs from different scenes.", "",
         "## Object sources and licences", "",

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from horyon.data.prompts import PROMPT_FIELDS
 from horyon.render.raycast import Renderer
 from horyon.render.shading import albedo_image
 from horyon.synth.catalog import SynthObject
@@ -16,7 +17,7 @@ from horyon.synth.colors import ColourSummary, misleading_colour, summarise_colo
 from horyon.synth.scene import look_at
 from horyon.synth.textures import PATTERN_WORDS
 
-PROMPT_KEYS = ("name", "standard", "generic", "no_name", "misleading")
+PROMPT_KEYS = PROMPT_FIELDS
 
 
 def rendered_colours(obj: SynthObject, size_px: int = 96, views: int = 8) -> ColourSummary:

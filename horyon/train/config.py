@@ -20,9 +20,11 @@ from typing import Any
 
 import yaml
 
+from horyon.data.prompts import PROMPT_FIELDS
+from horyon.core.config import merge, parse_overrides
 from horyon.errors import HoryonInputError
 
-PROMPT_VARIANTS = ("standard", "generic", "no_name", "misleading", "name")
+PROMPT_VARIANTS = PROMPT_FIELDS  # the prompt types, and the bare name
 
 
 @dataclass
@@ -253,40 +255,6 @@ def _coerce(value: Any, default: Any, where: str) -> Any:
             raise HoryonInputError(f"{where}: expected a list, got {value!r}")
         return list(value)
     return value
-
-
-def parse_overrides(pairs: list[str]) -> dict:
-    """``["optim.lr=3e-4", "trainer.devices=2"]`` → nested dict with YAML-typed values."""
-    out: dict = {}
-    for item in pairs:
-        if "=" not in item:
-            raise HoryonInputError(f"override {item!r}: expected key=value (e.g. optim.lr=3e-4)")
-        key, raw = item.split("=", 1)
-        parts = key.strip().split(".")
-        if not all(parts):
-            raise HoryonInputError(f"override {item!r}: empty key component")
-        try:
-            value = yaml.safe_load(raw) if raw.strip() else ""
-        except yaml.YAMLError as exc:
-            raise HoryonInputError(f"override {item!r}: value is not valid YAML: {exc}") from exc
-        node = out
-        for p in parts[:-1]:
-            node = node.setdefault(p, {})
-            if not isinstance(node, dict):
-                raise HoryonInputError(f"override {item!r}: {p} is set both as a value and a section")
-        node[parts[-1]] = value
-    return out
-
-
-def merge(base: dict, extra: dict) -> dict:
-    """Recursive dict merge; ``extra`` wins."""
-    out = dict(base)
-    for k, v in extra.items():
-        if isinstance(v, dict) and isinstance(out.get(k), dict):
-            out[k] = merge(out[k], v)
-        else:
-            out[k] = v
-    return out
 
 
 def read_recipe(path: str | Path | None, overrides: list[str] | None = None) -> tuple[dict, str]:

@@ -14,13 +14,13 @@ from __future__ import annotations
 
 from collections import OrderedDict
 from dataclasses import dataclass
-from typing import Any, Iterable
+from typing import Any
 
 import numpy as np
 import torch
 
 from horyon.data.base import PoseDataset
-from horyon.data.pairs import PAIR_HEADER, Pair
+from horyon.data.pairs import Pair
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import SquareCrop, box_from_mask, square_crop_from_box
 from horyon.core.units import pose_mm_to_m, relative_pose

@@ -1,10 +1,13 @@
 """Training-time quality measures on the feature grid: match precision and mask IoU.
 
-Match precision (issue 5): the fraction of *predicted* matches whose 3D points agree within
-``threshold_m`` (1 cm) under the GT pose. Predicted matches are the inference ones
-(:func:`horyon.match.dense.match_dense_features`): pixels with sigmoid(mask logit) > 0.5 in both views,
-nearest neighbour in feature space, d = ½(1 − cos) ≤ μT, at most C. A match whose pixel has no depth counts as wrong (no 3D point to agree),
-and a pair with no match scores precision 0 (it is counted, never dropped).
+Match precision: the fraction of *predicted* matches whose 3D points agree within ``threshold_m``
+(1 cm) under the GT pose. Predicted matches follow the inference rule of
+:class:`~horyon.correspond.config.HoryonMatchConfig` (by default its defaults: pixels with
+sigmoid(mask logit) > ``mask_threshold`` in both views, nearest neighbours in feature space in
+``both_directions``, d = ½(1 − cos) ≤ ``mu_t``, at most ``max_matches``), through the same
+:func:`horyon.match.dense.match_dense_features`. A match whose pixel has no depth counts as wrong
+(no 3D point to agree), and a pair with no match scores precision 0 (it is counted, never dropped).
+Mask IoU is :func:`horyon.evaluate.metrics.mask_iou` (0 when both masks are empty).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from dataclasses import dataclass
 
 import torch
 
+from horyon.correspond.config import HoryonMatchConfig
 from horyon.geometry.camera import backproject_pixels_torch
 
 
@@ -25,9 +29,10 @@ class PairScores:
 
 
 def mask_iou(pred: torch.Tensor, gt: torch.Tensor) -> float:
-    """IoU of two (h, w) bool masks; 1.0 when both are empty."""
-    union = (pred | gt).sum().item()
-    return 1.0 if union == 0 else (pred & gt).sum().item() / union
+    """IoU of two (h, w) bool masks, by the evaluation's definition."""
+    from horyon.evaluate.metrics import mask_iou as evaluation_mask_iou
+
+    return evaluation_mask_iou(pred.cpu().numpy(), gt.cpu().numpy())
 
 
 def lift_flat(idx: torch.Tensor, depth_m: torch.Tensor, K: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
@@ -52,15 +57,16 @@ def score_pair(
     K_q: torch.Tensor,
     T_a2q_m: torch.Tensor,
     threshold_m: float = 0.01,
-    max_distance: float = 0.25,
-    max_matches: int = 2000,
+    matching: HoryonMatchConfig | None = None,
 ) -> PairScores:
     """Precision of predicted matches and both masks' IoU for one pair: features (D, h, w) unit-norm,
     ``logits`` (h, w), GT masks (h, w) bool, depth (h, w) metres, K (3, 3) of the grid, ``T_a2q_m`` (4, 4) metres."""
-    pred_a, pred_q = logits_a.sigmoid() > 0.5, logits_q.sigmoid() > 0.5
+    rule = matching or HoryonMatchConfig()
+    pred_a, pred_q = logits_a.sigmoid() > rule.mask_threshold, logits_q.sigmoid() > rule.mask_threshold
     from horyon.match.dense import match_dense_features
 
-    m = match_dense_features(feat_a, feat_q, pred_a, pred_q, mu_t=max_distance, max_matches=max_matches)
+    m = match_dense_features(feat_a, feat_q, pred_a, pred_q, mu_t=rule.mu_t, max_matches=rule.max_matches,
+                             both_directions=rule.both_directions)
     ia, iq = m.idx_a, m.idx_q
     precision = 0.0
     if ia.numel():

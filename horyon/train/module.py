@@ -44,7 +44,6 @@ class HoryonTrainModule(L.LightningModule):
         weight_decay: float = 5e-4,
         lr_min: float = 1e-5,
         precision_threshold_m: float = 0.01,
-        match_max_distance: float = 0.25,
         max_matches: int = 2000,
         seed: int = 0,
         encoder: torch.nn.Module | None = None,
@@ -153,8 +152,6 @@ class HoryonTrainModule(L.LightningModule):
                 batch["mask_a"][i], batch["mask_q"][i], batch["depth_a"][i], batch["depth_q"][i],
                 batch["K_a"][i], batch["K_q"][i], batch["T_a2q_m"][i],
                 threshold_m=self.hparams.precision_threshold_m,
-                max_distance=self.hparams.match_max_distance,
-                max_matches=self.hparams.max_matches,
             )
             self._val.append({"precision": s.precision, "miou": 0.5 * (s.iou_a + s.iou_q), "num_matches": s.num_matches})
         self.log_dict({f"val/{k}": v.detach() for k, v in losses.items()}, batch_size=B, sync_dist=True)

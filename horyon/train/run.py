@@ -15,7 +15,6 @@ Output directory (``output_dir``)::
 from __future__ import annotations
 
 import json
-import math
 import os
 import time
 from dataclasses import dataclass
