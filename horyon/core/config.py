@@ -147,7 +147,7 @@ def apply_overrides(config: C, overrides: list[str] | dict | None, where: str = 
         return config
     if isinstance(overrides, dict):
         overrides = [f"{k}={yaml.safe_dump(v, default_flow_style=True).strip().removesuffix('...').strip()}"
-                     for k, v in _flatten(overrides).items()]
+                     for k, v in flatten(overrides).items()]
     return from_dict(type(config), merge(to_dict(config), parse_overrides(overrides)), where)
 
 
@@ -165,11 +165,12 @@ def read_yaml(path: str | Path, what: str = "--config") -> dict:
     return data
 
 
-def _flatten(d: dict, prefix: str = "") -> dict:
+def flatten(d: dict, prefix: str = "") -> dict:
+    """``{"a": {"b": 1}}`` → ``{"a.b": 1}``."""
     out = {}
     for k, v in d.items():
         if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
+            out.update(flatten(v, f"{prefix}{k}."))
         else:
             out[prefix + k] = v
     return out

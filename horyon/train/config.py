@@ -18,10 +18,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-import yaml
 
 from horyon.data.prompts import PROMPT_FIELDS
-from horyon.core.config import merge, parse_overrides
+from horyon.core.config import merge, parse_overrides, read_yaml
 from horyon.errors import HoryonInputError
 
 PROMPT_VARIANTS = PROMPT_FIELDS  # the prompt types, and the bare name
@@ -260,19 +259,8 @@ def _coerce(value: Any, default: Any, where: str) -> Any:
 def read_recipe(path: str | Path | None, overrides: list[str] | None = None) -> tuple[dict, str]:
     """(mapping, name for messages) of a YAML recipe (empty when ``path`` is None) with ``key=value``
     overrides applied."""
-    data: dict = {}
-    where = "config"
-    if path is not None:
-        path = Path(path)
-        where = str(path)
-        if not path.is_file():
-            raise HoryonInputError(f"--config: file not found: {path}")
-        try:
-            data = yaml.safe_load(path.read_text()) or {}
-        except yaml.YAMLError as exc:
-            raise HoryonInputError(f"{path}: not valid YAML: {exc}") from exc
-        if not isinstance(data, dict):
-            raise HoryonInputError(f"{path}: expected a mapping of sections at the top level")
+    data = read_yaml(path) if path is not None else {}
+    where = str(path) if path is not None else "config"
     return merge(data, parse_overrides(overrides or [])), where
 
 

@@ -26,6 +26,7 @@ import yaml
 from horyon.errors import HoryonInputError
 from horyon.io.images import atomic_write_text
 from horyon.train.config import TrainConfig
+from horyon.core.config import flatten
 from horyon.data.pairs import Pair
 from horyon.train.data import PairDataset, ViewLoader, count_matches
 
@@ -146,16 +147,6 @@ def prepare(cfg: TrainConfig, model, out: Path, progress: bool = True) -> Prepar
     return Prepared(train_set, val_set, dropped, cache_dir)
 
 
-def _flatten(d: dict, prefix: str = "") -> dict:
-    out = {}
-    for k, v in d.items():
-        if isinstance(v, dict):
-            out.update(_flatten(v, f"{prefix}{k}."))
-        else:
-            out[f"{prefix}{k}"] = v
-    return out
-
-
 def _check_run_dir(cfg: TrainConfig, out: Path, resume: bool) -> Path | None:
     """Refuse to mix runs: a new run needs an empty output dir, a resumed one the same recipe."""
     saved = out / "config.yaml"
@@ -167,7 +158,7 @@ def _check_run_dir(cfg: TrainConfig, out: Path, resume: bool) -> Path | None:
     if not ckpt.is_file():
         raise HoryonInputError(f"--resume: no checkpoint {ckpt}")
     if saved.is_file():
-        old, new = _flatten(yaml.safe_load(saved.read_text())), _flatten(cfg.to_dict())
+        old, new = flatten(yaml.safe_load(saved.read_text())), flatten(cfg.to_dict())
         changed = [k for k in sorted(set(old) | set(new)) if old.get(k) != new.get(k) and not k.startswith(RESUMABLE_CHANGES)]
         if changed:
             raise HoryonInputError(f"--resume: the recipe differs from {saved} in {changed}; only {list(RESUMABLE_CHANGES)} may change")
