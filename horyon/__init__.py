@@ -9,7 +9,7 @@ contracts between them, ``pipeline`` assembles them, ``weights`` says where weig
 from __future__ import annotations
 
 from horyon.errors import HoryonInputError
-from horyon.scene import Intrinsics, RGBDFrame
+from horyon.core.frame import Intrinsics, RGBDFrame
 
 __version__ = "0.1.0"
 

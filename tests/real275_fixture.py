@@ -11,7 +11,8 @@ import trimesh
 from scipy.spatial.transform import Rotation
 
 from horyon.data.nocs import REAL275_INTRINSICS
-from horyon.render.raycast import Mesh, Renderer
+from horyon.core.mesh import Mesh
+from horyon.render.raycast import Renderer
 
 MODELS = {
     # name: (NOCS class id, mesh in metres, NOCS scale folded into gt_RTs)

@@ -13,7 +13,8 @@ from scipy.spatial.transform import Rotation
 from horyon.data.bop import BopDataset
 from horyon.data.prompts import Prompts, load_prompts
 from horyon.errors import HoryonInputError
-from horyon.render.raycast import Mesh, Renderer
+from horyon.core.mesh import Mesh
+from horyon.render.raycast import Renderer
 
 TINY_K = np.array([[200.0, 0.0, 80.0], [0.0, 200.0, 60.0], [0.0, 0.0, 1.0]])
 TINY_WH = (160, 120)

@@ -37,7 +37,8 @@ def _rotation_y(deg: float) -> np.ndarray:
 
 def test_rendered_box_matches_are_geometrically_consistent() -> None:
     trimesh = pytest.importorskip("trimesh")
-    from horyon.render.raycast import Mesh, Renderer
+    from horyon.core.mesh import Mesh
+    from horyon.render.raycast import Renderer
 
     box = trimesh.creation.box(extents=(0.1, 0.08, 0.06))
     mesh = Mesh(np.asarray(box.vertices), np.asarray(box.faces))

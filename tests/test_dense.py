@@ -11,7 +11,7 @@ from horyon.geometry.crop import full_crop
 from horyon.correspond.horyon import HoryonCorrespondences
 from horyon.match.dense import grid_to_crop_uv, match_dense_features, resample_mask_nearest
 from horyon.core.contracts import CropView
-from horyon.scene import Intrinsics, RGBDFrame
+from horyon.core.frame import Intrinsics, RGBDFrame
 
 
 def _unit_map(d: int, h: int, w: int, seed: int = 0) -> torch.Tensor:

@@ -9,7 +9,7 @@ import pytest
 from horyon.geometry.crop import SquareCrop
 from horyon.match.sparse import mutual_nearest_matches, ratio_test_matches
 from horyon.core.contracts import CropView
-from horyon.scene import Intrinsics, RGBDFrame
+from horyon.core.frame import Intrinsics, RGBDFrame
 
 S = 192
 SHIFT = np.array([7.0, -5.0])  # query crop = anchor crop moved by this (pixels)

@@ -13,7 +13,7 @@ import horyon
 from horyon.cli import main
 from horyon.errors import HoryonInputError
 from horyon.geometry.pose import invert_pose, rotation_error_deg, translation_error
-from horyon.scene import Intrinsics, RGBDFrame
+from horyon.core.frame import Intrinsics, RGBDFrame
 
 W, H = 128, 96
 

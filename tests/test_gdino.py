@@ -18,7 +18,7 @@ from horyon.model.config import HoryonConfig  # noqa: E402
 from horyon.model.encoders import build_encoder  # noqa: E402
 from horyon.model.encoders.gdino import GDinoEncoder, normalise_prompt, offline_bert_tokenizer  # noqa: E402
 from horyon.core.contracts import ViewHint  # noqa: E402
-from horyon.scene import Intrinsics, RGBDFrame  # noqa: E402
+from horyon.core.frame import Intrinsics, RGBDFrame  # noqa: E402
 
 # A tiny GroundingDINO: Swin with 8 channels and one block per stage, a 1-layer 16-d BERT.
 TINY = dict(

@@ -23,7 +23,7 @@ from horyon.geometry import (
 )
 from horyon.geometry.camera import backproject_pixels_torch
 from horyon.geometry.crop import full_crop
-from horyon.scene import Intrinsics
+from horyon.core.frame import Intrinsics
 
 finite = dict(allow_nan=False, allow_infinity=False)
 

@@ -8,7 +8,7 @@ import pytest
 
 from horyon.cli.estimate import depth_scale_mm
 from horyon.errors import HoryonInputError
-from horyon.scene import Intrinsics
+from horyon.core.frame import Intrinsics
 
 GOOD = {"fx": 572.4, "fy": 573.6, "cx": 325.3, "cy": 242.0, "width": 640, "height": 480}
 

@@ -25,14 +25,23 @@ def _module_name(path: Path) -> str:
     return ".".join(rel.parts).removesuffix(".__init__")
 
 
+def _is_type_checking_block(node: ast.AST) -> bool:
+    return isinstance(node, ast.If) and getattr(node.test, "id", getattr(node.test, "attr", None)) == "TYPE_CHECKING"
+
+
 def import_graph() -> dict[str, dict[str, list[str]]]:
     """unit → imported unit → files, from every ``import`` (at any depth, so lazy ones count) and every
-    ``"horyon.x.y:attr"`` registry string."""
+    ``"horyon.x.y:attr"`` registry string. Imports under ``if TYPE_CHECKING:`` are left out: they
+    name a type for annotations and never run."""
     graph: dict[str, dict[str, list[str]]] = {}
     for path in PACKAGE.rglob("*.py"):
         module = _module_name(path)
         targets = []
-        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+        tree = ast.parse(path.read_text(encoding="utf-8"))
+        type_only = {id(n) for node in ast.walk(tree) if _is_type_checking_block(node) for n in ast.walk(node)}
+        for node in ast.walk(tree):
+            if id(node) in type_only:
+                continue
             if isinstance(node, ast.Import):
                 targets += [a.name for a in node.names]
             elif isinstance(node, ast.ImportFrom):
@@ -98,8 +107,15 @@ def test_the_checker_sees_lazy_imports_and_registry_strings(tmp_path):
 
 def test_stages_import_their_contracts_from_core_not_from_the_pipeline():
     graph = import_graph()
-    for stage in ("localise", "correspond", "match", "registration", "model", "core", "weights", "data", "geometry"):
+    for stage in ("localise", "correspond", "match", "registration", "model", "weights", "data", "geometry"):
         assert "pipeline" not in graph.get(stage, {}), f"{stage} imports the pipeline: {graph[stage]['pipeline']}"
+
+
+def test_core_is_the_bottom_layer():
+    """core imports only the leaves ``errors`` and ``io`` (file reading for ``RGBDFrame.from_files``)."""
+    graph = import_graph()
+    assert set(graph.get("core", {})) <= {"errors", "io"}, graph["core"]
+    assert set(graph.get("io", {})) <= {"errors"}
 
 
 def test_no_module_is_longer_than_the_limit():

@@ -15,7 +15,7 @@ from horyon.localise.self_localise import SelfLocaliser, mask_box_to_full, peak_
 from horyon.core.contracts import ViewHint
 from horyon.localise.config import SelfLocaliserConfig
 from horyon.pipeline.registry import make_localiser
-from horyon.scene import Intrinsics, RGBDFrame
+from horyon.core.frame import Intrinsics, RGBDFrame
 
 
 class MaskModel(torch.nn.Module):

@@ -101,7 +101,7 @@ def shipped():
 
 
 def _frame(view):
-    from horyon.scene import Intrinsics, RGBDFrame
+    from horyon.core.frame import Intrinsics, RGBDFrame
     from horyon.synth.scene import SceneConfig
 
     K = SceneConfig().K

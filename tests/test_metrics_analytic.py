@@ -15,7 +15,7 @@ from horyon.errors import HoryonInputError
 from horyon.evaluate import metrics
 from horyon.evaluate.symmetries import axis_angle_matrix, stack_symmetries, symmetry_transformations
 from horyon.render.model_scene import ModelFrameScene
-from horyon.render.raycast import Mesh
+from horyon.core.mesh import Mesh
 
 TAUS = np.arange(0.05, 0.51, 0.05)
 NO_SYMS = (np.eye(3)[None], np.zeros((1, 3)))

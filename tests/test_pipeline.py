@@ -10,7 +10,7 @@ from horyon.geometry.camera import backproject_pixels
 from horyon.pipeline import PoseEstimator, ViewHint, available_methods, pipeline_config
 from horyon.pipeline.lift import crop_mask_to_full, crop_uv_to_full_pixels
 from horyon.core.contracts import CropMatches, CropView
-from horyon.scene import Intrinsics, RGBDFrame
+from horyon.core.frame import Intrinsics, RGBDFrame
 
 W, H = 160, 120
 # Marker pixels (u, v) in each image; marker i of the anchor corresponds to marker i of the query.

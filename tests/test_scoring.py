@@ -14,7 +14,8 @@ from horyon.errors import HoryonInputError
 from horyon.evaluate import ObjectEvalModel, PairScores, ScoreSettings, score_pose, summarise
 from horyon.evaluate import metrics
 from horyon.evaluate.symmetries import axis_angle_matrix
-from horyon.render.raycast import Mesh, Renderer, load_mesh
+from horyon.core.mesh import Mesh
+from horyon.render.raycast import Renderer, load_mesh
 
 K = np.array([[550.0, 0, 320], [0, 550.0, 240], [0, 0, 1]])
 W, H = 640, 480

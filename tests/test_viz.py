@@ -7,8 +7,8 @@ import numpy as np
 
 from horyon.geometry.pose import make_pose
 from horyon.core.contracts import PoseEstimate
-from horyon.render.raycast import Mesh
-from horyon.scene import Intrinsics, RGBDFrame
+from horyon.core.mesh import Mesh
+from horyon.core.frame import Intrinsics, RGBDFrame
 from horyon.viz import pose_overlay, save_pair_pictures
 from horyon.viz.draw import darken
 

@@ -111,7 +111,7 @@ def check_depth_range(depth_m: np.ndarray, what: str, scale_mm: float) -> None:
 def depth_scale_mm(given: float | None, intrinsics_path: Path) -> float:
     """``--depth-scale``, else the camera file's ``depth_scale`` (BOP: YCB-V and T-LESS use 0.1), else 1.0;
     a given scale that disagrees with the file's is refused."""
-    from horyon.scene import depth_scale_in_json
+    from horyon.core.frame import depth_scale_in_json
 
     in_file = depth_scale_in_json(intrinsics_path)
     if given is not None and in_file is not None and abs(given - in_file) > 1e-9 * max(given, in_file):
@@ -125,7 +125,7 @@ def depth_scale_mm(given: float | None, intrinsics_path: Path) -> float:
 
 def _load_frame(side: str, args: argparse.Namespace, intrinsics_path: Path):
     from horyon.io.images import read_depth_m, read_rgb
-    from horyon.scene import Intrinsics, RGBDFrame
+    from horyon.core.frame import Intrinsics, RGBDFrame
 
     rgb_path, depth_path = getattr(args, f"{side}_rgb"), getattr(args, f"{side}_depth")
     rgb = read_rgb(rgb_path)

@@ -10,12 +10,15 @@ Poses here are T_A→Q, 4×4 float64, translation in **metres** (depth is metres
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
-from horyon.geometry.crop import SquareCrop
-from horyon.scene import RGBDFrame
+from horyon.core.frame import RGBDFrame
+
+if TYPE_CHECKING:
+    from horyon.geometry.crop import SquareCrop
+
 
 
 @dataclass

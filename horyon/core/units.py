@@ -8,8 +8,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from horyon.geometry.pose import invert_pose
-
 
 def pose_m_to_mm(T_m: np.ndarray) -> np.ndarray:
     """(4, 4) pose with translation in metres → a float64 copy with translation in millimetres."""
@@ -26,5 +24,6 @@ def pose_mm_to_m(T_mm: np.ndarray) -> np.ndarray:
 
 
 def relative_pose(T_m2a: np.ndarray, T_m2q: np.ndarray) -> np.ndarray:
-    """T_A→Q = T_m2q · T_m2a⁻¹ from two model-to-camera poses (both in one unit, kept)."""
-    return np.asarray(T_m2q, dtype=np.float64) @ invert_pose(np.asarray(T_m2a, dtype=np.float64))
+    """T_A→Q = T_m2q · T_m2a⁻¹ from two model-to-camera poses (both in one unit, kept); a true 4×4
+    inverse, not Rᵀ: stored BOP rotations may be slightly non-orthonormal."""
+    return np.asarray(T_m2q, dtype=np.float64) @ np.linalg.inv(np.asarray(T_m2a, dtype=np.float64))

@@ -1,7 +1,7 @@
 """The dataset interface every reader implements (BOP, NOCS/REAL275, synthetic).
 
 Units: poses model→camera as 4×4 float64 with translation in **mm** (BOP),
-meshes in mm, frames' depth in metres (:class:`horyon.scene.RGBDFrame`).
+meshes in mm, frames' depth in metres (:class:`horyon.core.frame.RGBDFrame`).
 The metrics and the evaluation runner only use this interface.
 """
 
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from horyon.render.raycast import Mesh
-from horyon.scene import RGBDFrame
+from horyon.core.mesh import Mesh
+from horyon.core.frame import RGBDFrame
 
 
 @dataclass(frozen=True)

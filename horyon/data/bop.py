@@ -26,8 +26,9 @@ import numpy as np
 from horyon.data.base import Instance, ObjectInfo, PoseDataset
 from horyon.errors import HoryonInputError
 from horyon.io.images import read_depth_m, read_mask, read_rgb
-from horyon.render.raycast import Mesh, load_mesh
-from horyon.scene import Intrinsics, RGBDFrame
+from horyon.core.mesh import Mesh
+from horyon.render.raycast import load_mesh
+from horyon.core.frame import Intrinsics, RGBDFrame
 
 MODEL_FOLDERS = {"eval": ("models_eval", "models"), "full": ("models", "models_eval")}
 RGB_FOLDERS = ("rgb", "gray")

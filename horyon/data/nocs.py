@@ -37,8 +37,8 @@ from horyon.errors import HoryonInputError
 from horyon.geometry.crop import box_from_mask
 from horyon.io.images import read_depth_m, read_rgb
 from horyon.io.safe_pickle import load_data_pickle
-from horyon.render.raycast import Mesh
-from horyon.scene import Intrinsics, RGBDFrame
+from horyon.core.mesh import Mesh
+from horyon.core.frame import Intrinsics, RGBDFrame
 
 REAL275_INTRINSICS = Intrinsics(591.0125, 590.16775, 322.525, 244.11084, 640, 480)
 NOCS_CLASSES = {1: "bottle", 2: "bowl", 3: "camera", 4: "can", 5: "laptop", 6: "mug"}

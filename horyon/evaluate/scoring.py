@@ -24,7 +24,7 @@ from horyon.evaluate import metrics
 from horyon.evaluate.symmetries import stack_symmetries, symmetry_transformations
 from horyon.geometry.pose import check_pose
 from horyon.render.model_scene import ModelFrameScene
-from horyon.render.raycast import Mesh
+from horyon.core.mesh import Mesh
 
 
 def _grid_05_50() -> np.ndarray:

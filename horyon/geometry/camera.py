@@ -1,4 +1,4 @@
-"""Back-projection and projection with pinhole intrinsics (see :mod:`horyon.scene` for the pixel convention).
+"""Back-projection and projection with pinhole intrinsics (see :mod:`horyon.core.frame` for the pixel convention).
 
 Functions take numpy arrays; ``*_torch`` twins serve the model on any device.
 """

@@ -1,7 +1,7 @@
 """The method's square crop: box → square around its centre → margin → resize to S×S (no distortion).
 
 All maps are exact affine maps between continuous image coordinates
-(pixel index ``i`` has its centre at ``i + 0.5``, see :mod:`horyon.scene`).
+(pixel index ``i`` has its centre at ``i + 0.5``, see :mod:`horyon.core.frame`).
 """
 
 from __future__ import annotations
@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 
 from horyon.errors import HoryonInputError
-from horyon.scene import Intrinsics
+from horyon.core.frame import Intrinsics
 
 
 @dataclass(frozen=True)

@@ -1,7 +1,7 @@
 """``--crop gdino``: the GroundingDINO open-vocabulary detector finds the prompt's box.
 
 Boxes are in full-image continuous pixels (pixel ``u`` covers ``[u, u+1)``, see
-:mod:`horyon.scene`): GroundingDINO predicts boxes normalised to the image it saw, so scaling
+:mod:`horyon.core.frame`): GroundingDINO predicts boxes normalised to the image it saw, so scaling
 by the original ``(W, H)`` undoes the processor's resize exactly. A box counts when its score
 (max token probability) is > ``box_threshold`` and at least one word token of the prompt has
 probability > ``text_threshold`` (GroundingDINO's phrase rule; special tokens and '.' do not
@@ -28,7 +28,7 @@ from horyon.weights.gdino import GroundingDino, load_grounding_dino
 from horyon.model.encoders.gdino import normalise_prompt
 from horyon.core.contracts import ViewHint
 from horyon.core.contracts import Localisation
-from horyon.scene import RGBDFrame
+from horyon.core.frame import RGBDFrame
 
 CACHE_VERSION = 1
 

@@ -6,7 +6,7 @@ from horyon.errors import HoryonInputError
 from horyon.geometry.crop import box_from_mask
 from horyon.core.contracts import ViewHint
 from horyon.core.contracts import Localisation
-from horyon.scene import RGBDFrame
+from horyon.core.frame import RGBDFrame
 
 
 class HintLocaliser:

@@ -34,7 +34,7 @@ from horyon.core.config import with_overrides
 from horyon.core.contracts import Localisation, ViewHint
 from horyon.localise.config import SelfLocaliserConfig
 from horyon.weights import default_localiser_path
-from horyon.scene import RGBDFrame
+from horyon.core.frame import RGBDFrame
 
 _LOADED: dict[tuple[str, float, str], Any] = {}
 

@@ -18,7 +18,7 @@ def _object_points(depth_m: torch.Tensor, mask: torch.Tensor, K: torch.Tensor) -
     v, u = torch.div(flat, w, rounding_mode="floor"), flat % w
     z = depth.flatten()[flat]
     K = torch.as_tensor(K, dtype=torch.float64).cpu()
-    # pixel index i has its centre at i + 0.5 (horyon.scene convention)
+    # pixel index i has its centre at i + 0.5 (horyon.core.frame convention)
     x = (u.double() + 0.5 - K[0, 2]) * z / K[0, 0]
     y = (v.double() + 0.5 - K[1, 2]) * z / K[1, 1]
     return torch.stack([x, y, z], 1).numpy(), flat.numpy()

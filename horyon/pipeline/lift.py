@@ -8,7 +8,7 @@ import numpy as np
 
 from horyon.geometry.camera import backproject_pixels
 from horyon.geometry.crop import SquareCrop
-from horyon.scene import RGBDFrame
+from horyon.core.frame import RGBDFrame
 
 
 @dataclass

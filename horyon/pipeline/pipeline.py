@@ -19,7 +19,7 @@ from horyon.geometry.crop import SquareCrop, box_from_mask, square_crop_from_box
 from horyon.pipeline.config import DEFAULT_CROP_SIZE_PX, PipelineConfig
 from horyon.pipeline.lift import crop_mask_to_full, crop_uv_to_full_pixels, in_mask, lift_pixel_matches
 from horyon.pipeline.registry import AUTO, make_correspondences, make_localiser
-from horyon.scene import RGBDFrame
+from horyon.core.frame import RGBDFrame
 
 STAGES = ("localise", "crop", "correspond", "lift", "register")
 

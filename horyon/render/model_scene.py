@@ -12,7 +12,7 @@ from __future__ import annotations
 import numpy as np
 
 from horyon.errors import HoryonInputError
-from horyon.render.raycast import Mesh
+from horyon.core.mesh import Mesh
 
 
 class ModelFrameScene:

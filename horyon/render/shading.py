@@ -12,7 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from horyon.render.raycast import Mesh, RenderOutput
+from horyon.core.mesh import Mesh
+from horyon.render.raycast import RenderOutput
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from horyon.io.images import atomic_write_bytes, atomic_write_text, write_png
-from horyon.render.raycast import Mesh
+from horyon.core.mesh import Mesh
 
 
 def ply_bytes(mesh: Mesh, with_uv: bool = False, texture_file: str | None = None) -> bytes:

@@ -9,7 +9,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from horyon.render.raycast import Mesh
+from horyon.core.mesh import Mesh
 from horyon.render.shading import Material, corner_normals
 from horyon.synth import shapes, textures
 from horyon.synth.colors import ColourSummary

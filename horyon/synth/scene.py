@@ -9,7 +9,8 @@ from functools import lru_cache
 import cv2
 import numpy as np
 
-from horyon.render.raycast import Mesh, Renderer
+from horyon.core.mesh import Mesh
+from horyon.render.raycast import Renderer
 from horyon.render.shading import Light, albedo_image, normal_image, shade, shadow_mask, view_rays
 from horyon.synth import catalog, textures
 from horyon.synth.catalog import SynthObject, rot

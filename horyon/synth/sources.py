@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 
 from horyon.errors import HoryonInputError
-from horyon.render.raycast import Mesh
+from horyon.core.mesh import Mesh
 from horyon.render.shading import sample_texture
 from horyon.synth import catalog, textures
 from horyon.synth.catalog import SynthObject

@@ -16,8 +16,9 @@ from horyon.geometry.crop import SquareCrop, full_crop, square_crop_from_box
 from horyon.io.images import write_png
 from horyon.core.contracts import PoseEstimate
 from horyon.core.units import pose_m_to_mm
-from horyon.render.raycast import Mesh, Renderer
-from horyon.scene import RGBDFrame
+from horyon.core.mesh import Mesh
+from horyon.render.raycast import Renderer
+from horyon.core.frame import RGBDFrame
 from horyon.viz.draw import CYAN, GREEN, RED, YELLOW, coordinate_colours, darken, label, side_by_side, splat_points, tint_mask
 
 MAX_LINES = 300
