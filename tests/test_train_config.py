@@ -39,9 +39,9 @@ def test_overrides_apply_over_file(tmp_path):
     "override, words",
     [
         ("optim.lr=fast", "optim.lr"),
-        ("optim.nope=1", "unknown keys"),
-        ("nosection.x=1", "unknown keys"),
-        ("cache.enabled=3", "true/false"),
+        ("optim.nope=1", "unknown key optim.nope"),
+        ("nosection.x=1", "unknown key nosection"),
+        ("cache.enabled=3", "true or false"),
         ("optim.batch_size=2.5", "integer"),
         ("data.prompt_variants=[shouting]", "prompt_variants"),
         ("augment.flip_mode=diagonal", "flip_mode"),

@@ -108,6 +108,21 @@ def from_dict(cls: type[C], data: Any, where: str = "config", path: str = "") ->
         raise HoryonInputError(f"{where}: {path.rstrip('.') or cls.__name__}: {exc}") from None
 
 
+def partial_dict(cls: type, data: Any, where: str = "config", path: str = "") -> dict:
+    """Some of ``cls``'s fields as a dict (the keys given, nothing filled in), each value type-checked
+    and kept in the form YAML and JSON hold (tuples as lists)."""
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise HoryonInputError(f"{where}: {path.rstrip('.')}: expected a mapping, got {data!r}")
+    hints = _hints(cls)
+    unknown = sorted(set(data) - set(hints))
+    if unknown:
+        raise HoryonInputError(f"{where}: unknown key {path}{unknown[0]}; valid keys: {', '.join(path + k for k in valid_keys(cls))}")
+    out = {k: _coerce(v, hints[k], where, path + k) for k, v in data.items()}
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in out.items()}
+
+
 def parse_overrides(items: list[str] | tuple[str, ...]) -> dict:
     """``["optim.lr=3e-4", "registration.max_seeds=32"]`` → nested dict with YAML-typed values."""
     out: dict = {}

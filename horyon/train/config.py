@@ -20,7 +20,7 @@ from typing import Any
 
 
 from horyon.data.prompts import PROMPT_FIELDS
-from horyon.core.config import merge, parse_overrides, read_yaml
+from horyon.core.config import from_dict, merge, parse_overrides, partial_dict, read_yaml
 from horyon.errors import HoryonInputError
 
 PROMPT_VARIANTS = PROMPT_FIELDS  # the prompt types, and the bare name
@@ -142,26 +142,13 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict, where: str = "config") -> "TrainConfig":
-        if not isinstance(data, dict):
-            raise HoryonInputError(f"{where}: expected a mapping of sections, got {type(data).__name__}")
-        sections = {f.name: f for f in dataclasses.fields(cls)}
-        unknown = sorted(set(data) - set(sections))
-        if unknown:
-            raise HoryonInputError(f"{where}: unknown keys {unknown}; expected some of {sorted(sections)}")
-        kwargs: dict[str, Any] = {}
-        for name, value in data.items():
-            default = getattr(cls(), name)
-            if dataclasses.is_dataclass(default):
-                kwargs[name] = _section(type(default), value, f"{where}: {name}")
-            elif isinstance(default, dict):
-                if value is None:
-                    value = {}
-                if not isinstance(value, dict):
-                    raise HoryonInputError(f"{where}: {name} must be a mapping, got {value!r}")
-                kwargs[name] = _coerce_model_section(name, value, f"{where}: {name}")
-            else:
-                kwargs[name] = type(default)(value)
-        cfg = cls(**kwargs)
+        """The recipe from a mapping (:func:`horyon.core.config.from_dict`); ``model`` and ``loss`` stay
+        the given keys only, each type-checked against :class:`HoryonConfig` / :class:`LossConfig`."""
+        from horyon.model.config import HoryonConfig, LossConfig
+
+        cfg = from_dict(cls, data, where)
+        cfg.model = partial_dict(HoryonConfig, cfg.model, where, "model.")
+        cfg.loss = partial_dict(LossConfig, cfg.loss, where, "loss.")
         cfg.validate(where)
         return cfg
 
@@ -192,68 +179,6 @@ class TrainConfig:
             raise HoryonInputError(f"{where}: set optim.max_epochs or optim.max_steps > 0")
         if not 0.0 <= self.data.val_fraction < 1.0:
             raise HoryonInputError(f"{where}: data.val_fraction must be in [0, 1)")
-
-
-def _coerce_model_section(name: str, value: dict, where: str) -> dict:
-    """Type-check ``model``/``loss`` entries against HoryonConfig/LossConfig defaults (unknown keys are
-    reported by those classes)."""
-    from horyon.model.config import HoryonConfig, LossConfig
-
-    cls = HoryonConfig if name == "model" else LossConfig
-    defaults = {f.name: f.default for f in dataclasses.fields(cls)}
-    out = {}
-    for k, v in value.items():
-        d = defaults.get(k)
-        out[k] = _coerce(v, d, f"{where}.{k}") if isinstance(d, (bool, int, float, str)) else v
-    return out
-
-
-def _section(cls: type, value: Any, where: str) -> Any:
-    if value is None:
-        return cls()
-    if not isinstance(value, dict):
-        raise HoryonInputError(f"{where}: expected a mapping, got {value!r}")
-    names = {f.name: f for f in dataclasses.fields(cls)}
-    unknown = sorted(set(value) - set(names))
-    if unknown:
-        raise HoryonInputError(f"{where}: unknown keys {unknown}; expected some of {sorted(names)}")
-    out = {}
-    for key, v in value.items():
-        default = getattr(cls(), key)
-        out[key] = _coerce(v, default, f"{where}.{key}")
-    return cls(**out)
-
-
-def _coerce(value: Any, default: Any, where: str) -> Any:
-    if isinstance(default, bool):
-        if not isinstance(value, bool):
-            raise HoryonInputError(f"{where}: expected true/false, got {value!r}")
-        return value
-    if isinstance(default, (int, float)) and not isinstance(default, bool):
-        if isinstance(value, str):
-            try:  # PyYAML (YAML 1.1) reads "1e-3" as a string
-                value = float(value) if any(c in value for c in ".eE") else int(value)
-            except ValueError:
-                pass
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            # Lightning accepts devices="auto" or a list of ids; keep non-numbers for Any-typed fields.
-            if where.endswith(".devices"):
-                return value
-            raise HoryonInputError(f"{where}: expected a number, got {value!r}")
-        if isinstance(default, int) and isinstance(value, float) and not value.is_integer():
-            raise HoryonInputError(f"{where}: expected an integer, got {value!r}")
-        return type(default)(value)
-    if isinstance(default, str):
-        if not isinstance(value, (str, int, float)) or isinstance(value, bool):
-            raise HoryonInputError(f"{where}: expected a string, got {value!r}")
-        return str(value)
-    if isinstance(default, list):
-        if isinstance(value, str):
-            value = [value]
-        if not isinstance(value, list):
-            raise HoryonInputError(f"{where}: expected a list, got {value!r}")
-        return list(value)
-    return value
 
 
 def read_recipe(path: str | Path | None, overrides: list[str] | None = None) -> tuple[dict, str]:

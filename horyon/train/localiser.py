@@ -61,19 +61,12 @@ class LocaliserTrainConfig:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "config") -> "LocaliserTrainConfig":
-        from horyon.train.config import _section
+        from horyon.core.config import from_dict
 
-        data = dict(data)
-        model = LocaliserConfig.from_dict(data.pop("model", None) or {})
-        mix = _section(SampleMix, data.pop("mix", None), f"{where}.mix")
-        mix.kind_weights = tuple(float(w) for w in mix.kind_weights)
-        if len(mix.kind_weights) != 3:
+        cfg = from_dict(cls, data, where)
+        cfg.mix.kind_weights = tuple(float(w) for w in cfg.mix.kind_weights)
+        if len(cfg.mix.kind_weights) != 3:
             raise HoryonInputError(f"{where}.mix.kind_weights: need 3 weights (standard, no_name, generic)")
-        if isinstance(data.get("data"), str):
-            data["data"] = [data["data"]]
-        cfg = _section(cls, data, where)
-        cfg.data = [str(d) for d in cfg.data]
-        cfg.mix, cfg.model = mix, model
         if not cfg.data:
             raise HoryonInputError(f"{where}: 'data' needs at least one training dataset folder")
         if cfg.steps < 1 or cfg.batch_size < 1:
