@@ -16,6 +16,7 @@ i+2n, … of the list; :func:`~horyon.evaluate.shards.merge_shards` combines the
 from __future__ import annotations
 
 import csv
+import dataclasses
 import time
 from pathlib import Path
 from typing import Any
@@ -76,7 +77,7 @@ def run_evaluation(opts: EvalOptions, method: Any = None, dataset: PoseDataset |
     from horyon.evaluate.run_lock import run_folder_lock
 
     if method is not None:
-        opts.method = getattr(method, "name", type(method).__name__)
+        opts = dataclasses.replace(opts, method=getattr(method, "name", type(method).__name__))
     check_options(opts)
     with run_folder_lock(Path(opts.out)):
         return _run_evaluation(opts, method, dataset)

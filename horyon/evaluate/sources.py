@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from horyon.core.contracts import ViewHint
+from horyon.core.contracts import PoseMethod, ViewHint
 from horyon.core.units import pose_m_to_mm
 from horyon.data.base import PoseDataset
 from horyon.data.pairs import Pair
@@ -84,7 +84,7 @@ class ExternalSource(PoseSource):
 class MethodSource(PoseSource):
     """A :class:`~horyon.core.contracts.PoseMethod` fed with oracle hints as ``crop`` / ``mask`` ask."""
 
-    def __init__(self, method: Any, crop: str, mask: str) -> None:
+    def __init__(self, method: PoseMethod, crop: str, mask: str) -> None:
         self.method, self.crop, self.mask = method, crop, mask
 
     def _hint(self, views: Views, inst):
@@ -116,7 +116,7 @@ class MethodSource(PoseSource):
         return Outcome(pose_m_to_mm(est.T_a2q_m), "", est)
 
 
-def method_source(opts: Any, out: Path, method: Any = None) -> MethodSource:
+def method_source(opts: Any, out: Path, method: PoseMethod | None = None) -> MethodSource:
     """The source of a pipeline method: ``method`` as given, else a :class:`~horyon.pipeline.PoseEstimator`
     of ``opts.pipeline_config()`` whose text localiser keeps its boxes in OUTDIR/detections."""
     if method is None and not opts.runs_pipeline:

@@ -84,7 +84,7 @@ class HoryonConfig:
 
 @dataclass
 class LossConfig:
-    """ℓ = ℓM + λP ℓP + λN ℓN (DESIGN.md "Training").
+    """ℓ = ℓM + λP ℓP + λN ℓN (the paper, Sec. 3 "Optimisation").
 
     ``tau_px`` is the hardest-negative exclusion radius in feature pixels of a
     ``tau_reference_size``² feature map; it scales linearly with the actual feature size

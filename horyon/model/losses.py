@@ -1,6 +1,6 @@
 """Training losses: hardest-contrastive ℓP, ℓN on the features and Dice ℓM on the mask.
 
-ℓ = ℓM + λP ℓP + λN ℓN (DESIGN.md "Training"). Matches enter as padded (B, M) index tensors
+ℓ = ℓM + λP ℓP + λN ℓN (the paper, Sec. 3 "Optimisation"). Matches enter as padded (B, M) index tensors
 with a validity mask; every per-pair mean is over that pair's valid matches, and the batch
 value is the mean over pairs that have matches (each pair weighs the same, as in ℓM).
 """

@@ -13,7 +13,7 @@ from typing import Any, Iterator
 
 import numpy as np
 
-from horyon.core.contracts import CropView, Localisation, PoseEstimate, ViewHint
+from horyon.core.contracts import Correspondences, CropView, Localisation, Localiser, PoseEstimate, ViewHint
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import SquareCrop, box_from_mask, square_crop_from_box
 from horyon.pipeline.config import DEFAULT_CROP_SIZE_PX, PipelineConfig
@@ -60,8 +60,8 @@ class PoseEstimator:
     def __init__(
         self,
         config: PipelineConfig | None = None,
-        localiser: Any = None,
-        correspondences: Any = None,
+        localiser: Localiser | None = None,
+        correspondences: Correspondences | None = None,
         cache_dir: str | None = None,
     ) -> None:
         self.config = config = config or PipelineConfig()
@@ -80,7 +80,7 @@ class PoseEstimator:
         self.crop_size_px = int(config.crop.size_px or native or DEFAULT_CROP_SIZE_PX)
         self.name = corr.method
 
-    def localiser(self, name: str) -> Any:
+    def localiser(self, name: str) -> Localiser:
         """The localiser of crop mode ``name``, built on first use (bad hints are refused before a model loads)."""
         if name not in self._localisers:
             loc = self.config.localiser
@@ -89,7 +89,7 @@ class PoseEstimator:
         return self._localisers[name]
 
     # -- stages ---------------------------------------------------------------------------------
-    def _crop(self, frame: RGBDFrame, box: Box, hint: ViewHint, localiser: Any, mask_mode: str) -> CropView:
+    def _crop(self, frame: RGBDFrame, box: Box, hint: ViewHint, localiser: Localiser, mask_mode: str) -> CropView:
         cfg = self.config.crop
         margin = getattr(localiser, "crop_margin", None) or cfg.margin
         crop: SquareCrop = square_crop_from_box(box, self.crop_size_px, (frame.width, frame.height), margin=margin, border=cfg.border)
@@ -111,7 +111,7 @@ class PoseEstimator:
             raise HoryonInputError(f"{role} ({frame.name}): mask mode 'oracle' needs a mask for this view (or use mask 'none')")
         return ""
 
-    def _localise(self, localiser: Any, frame: RGBDFrame, prompt: str, hint: ViewHint, role: str) -> Localisation:
+    def _localise(self, localiser: Localiser, frame: RGBDFrame, prompt: str, hint: ViewHint, role: str) -> Localisation:
         try:
             return localiser(frame, prompt, hint)
         except HoryonInputError as exc:
