@@ -12,7 +12,7 @@ from horyon.geometry.pose import make_pose, rotation_error_deg
 from horyon.registration import METHODS, RegistrationResult, register, weighted_kabsch
 from horyon.registration.synthetic import make_object_correspondences
 
-ROBUST = ("ransac", "sc2")
+ROBUST = ("ransac", "sc2", "cliques")
 
 
 def _random_pose(rng: np.random.Generator) -> np.ndarray:
@@ -216,3 +216,35 @@ def test_seeds_are_the_local_maxima_of_the_top_candidates() -> None:
     near = torch.cdist(points[cand], points) < radius
     wanted = [int(c) for c, row in zip(cand, near) if bool((scores[row] <= scores[c]).all())][:max_seeds]
     assert seeds.tolist() == wanted and len(wanted) > 1
+
+
+def test_cliques_recover_exactly_at_98_percent_structured_outliers() -> None:
+    """Wrong matches are wrong points of the same object (a third of them 1.5–5 cm from the right one)."""
+    data = make_object_correspondences(3000, 0.98, 0.0, np.random.default_rng(21))
+    assert data.inliers.sum() == 60
+    res = register(data.points_a, data.points_q, method="cliques", inlier_threshold_m=0.003)
+    assert res.success, res.reason
+    np.testing.assert_allclose(res.transform, data.transform, atol=1e-8)
+    assert res.inliers[data.inliers].all() and res.n_inliers <= 60 + 0.01 * 3000
+
+
+@pytest.mark.parametrize("case", ["two inliers", "collinear inliers"])
+def test_cliques_degenerate_consensus_fails_with_a_reason(case: str) -> None:
+    rng = np.random.default_rng(4)
+    T = _random_pose(rng)
+    q = _object_points(rng, 400)
+    a = _object_points(rng, 400)  # unrelated: outliers
+    k = 2 if case == "two inliers" else 40
+    line = np.linspace(0, 0.15, k)[:, None] * np.array([[1.0, -1.0, 0.5]]) + [0.0, 0.0, 0.9]
+    a[:k], q[:k] = line, _apply(T, line)
+    res = register(a, q, method="cliques", inlier_threshold_m=0.002)
+    assert not res.success and res.reason
+
+
+def test_cliques_are_deterministic_for_a_seed() -> None:
+    data = make_object_correspondences(2000, 0.95, 0.002, np.random.default_rng(8))
+    runs = [register(data.points_a, data.points_q, method="cliques", inlier_threshold_m=0.006, seed=s) for s in (5, 5, 6)]
+    np.testing.assert_array_equal(runs[0].transform, runs[1].transform)
+    np.testing.assert_array_equal(runs[0].inliers, runs[1].inliers)
+    assert runs[0].n_hypotheses == runs[1].n_hypotheses
+    assert all(r.success for r in runs)

@@ -8,13 +8,14 @@ import numpy as np
 import torch
 
 from horyon.errors import HoryonInputError
+from horyon.registration.cliques import CliqueOptions, clique_register
 from horyon.registration.kabsch import residuals_m, to_pose, weighted_kabsch
 from horyon.registration.ransac import RansacOptions, ransac_register
 from horyon.registration.result import RegistrationResult
 from horyon.registration.sc2 import SC2Options, sc2_register
 
 #: Registration methods and their options dataclasses (None: takes none).
-OPTIONS: dict[str, type | None] = {"kabsch": None, "ransac": RansacOptions, "sc2": SC2Options}
+OPTIONS: dict[str, type | None] = {"kabsch": None, "ransac": RansacOptions, "sc2": SC2Options, "cliques": CliqueOptions}
 METHODS = tuple(OPTIONS)
 # Relative spread below which points count as collinear (second / first singular value).
 COLLINEAR_RATIO = 1e-3
@@ -81,7 +82,7 @@ def register(
     weights: np.ndarray | torch.Tensor | None = None,
     seed: int = 0,
     min_inliers: int | None = None,
-    options: SC2Options | RansacOptions | None = None,
+    options: SC2Options | RansacOptions | CliqueOptions | None = None,
     **option_values,
 ) -> RegistrationResult:
     """Estimate the rigid transform mapping ``points_a`` onto ``points_q``.
@@ -140,8 +141,10 @@ def register(
         n_hyp = 1
     elif method == "ransac":
         R, t, n_hyp = ransac_register(a, q, inlier_threshold_m, w, generator, opts)
-    else:
+    elif method == "sc2":
         R, t, n_hyp = sc2_register(a, q, inlier_threshold_m, w, generator, opts)
+    else:
+        R, t, n_hyp = clique_register(a, q, inlier_threshold_m, w, generator, opts)
     if not (bool(torch.isfinite(R).all()) and bool(torch.isfinite(t).all())):
         return RegistrationResult.failure("no consistent hypothesis: no sample or seed had length-consistent partners (all outliers?)", n, method, n_hypotheses=n_hyp)
 
