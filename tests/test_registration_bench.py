@@ -26,3 +26,13 @@ def test_bench_registration_tiny_run_saves_and_resumes(tmp_path: Path, capsys) -
     # other settings never overwrite a saved file
     assert main(argv[:3] + ["4"] + argv[4:]) == 2
     assert "other settings" in capsys.readouterr().err
+
+
+def test_goal_table_reports_each_goal_row(capsys) -> None:
+    argv = ["bench", "registration", "--goal", "--trials", "1", "--threads", "1", "--methods", "cliques", "sc2",
+            "kiss-matcher", "--open3d-iterations", "100"]
+    assert main(argv) == 0
+    out = capsys.readouterr().out
+    for row in ("goal N=2000 90 % outliers", "goal N=2000 95 % outliers", "goal N=6000 98 % outliers"):
+        assert row in out
+    assert "sc2" in out and ("kiss-matcher" in out)  # measured, or named as left out when not installed

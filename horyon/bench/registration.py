@@ -23,7 +23,12 @@ HELP = "robust 3D registration (kabsch / ransac / sc2 vs Open3D RANSAC) on synth
 
 ROT_OK_DEG = 2.0
 TRANS_OK_M = 0.005
-ALL_METHODS = ("kabsch", "ransac", "sc2", "open3d")
+ALL_METHODS = ("kabsch", "ransac", "sc2", "cliques", "open3d", "kiss-matcher")
+DEFAULT_METHODS = ("kabsch", "ransac", "sc2", "cliques", "open3d")
+#: The issue's goal: (N, outlier ratio) → (least success, most median ms or None), 2 mm noise, 6 mm threshold.
+GOAL = {(2000, 0.90): (0.99, 20.0), (2000, 0.95): (0.95, None), (6000, 0.98): (0.90, 150.0)}
+GOAL_METHOD = "cliques"
+KISS_MIN_VOXEL_M = 0.006  # kiss-matcher 1.0.2: "Too small voxel size" below this
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -31,7 +36,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--sizes", type=int, nargs="+", default=[500, 2000], help="correspondence counts N")
     parser.add_argument("--outlier-ratios", type=float, nargs="+", default=[0.5, 0.8, 0.9, 0.95])
     parser.add_argument("--noise-mm", type=float, nargs="+", default=[1.0, 2.0, 3.0], help="Gaussian noise σ per axis on Q, mm")
-    parser.add_argument("--methods", nargs="+", default=list(ALL_METHODS), choices=ALL_METHODS)
+    parser.add_argument("--methods", nargs="+", default=list(DEFAULT_METHODS), choices=ALL_METHODS,
+                        help="kiss-matcher needs the optional `kiss-matcher` package (pip install kiss-matcher)")
+    parser.add_argument("--goal", action="store_true",
+                        help="the goal table: N=2000 at 90 %% and 95 %%, N=6000 at 98 %% outliers, 2 mm noise, 6 mm threshold")
     parser.add_argument(
         "--inlier-threshold-mm", type=float, default=None,
         help="inlier threshold for every method, mm (default: 3 × noise σ, at least 3 mm)",
@@ -66,12 +74,27 @@ def _open3d_register(points_a: np.ndarray, points_q: np.ndarray, threshold_m: fl
     return np.asarray(result.transformation), len(result.correspondence_set) >= 3
 
 
+def _kiss_register(points_a: np.ndarray, points_q: np.ndarray, threshold_m: float):
+    """KISS-Matcher's ROBIN pruning + GNC solver on the given correspondences (``voxel_size`` = the
+    threshold, from which it sets its noise bounds; it refuses below 6 mm)."""
+    import kiss_matcher as km
+
+    matcher = km.KISSMatcher(km.KISSMatcherConfig(voxel_size=max(threshold_m, KISS_MIN_VOXEL_M)))
+    cast = lambda p: [x.reshape(3, 1) for x in p.astype(np.float32)]  # noqa: E731
+    sol = matcher.prune_and_solve(cast(points_a), cast(points_q))
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = np.asarray(sol.rotation), np.asarray(sol.translation).ravel()
+    return T, bool(sol.valid)
+
+
 def _run_method(method: str, data, threshold_m: float, args: argparse.Namespace) -> tuple[np.ndarray, bool, float]:
     from horyon.registration import register
 
     t0 = time.perf_counter()
     if method == "open3d":
         T, ok = _open3d_register(data.points_a, data.points_q, threshold_m, args)
+    elif method == "kiss-matcher":
+        T, ok = _kiss_register(data.points_a, data.points_q, threshold_m)
     else:
         res = register(data.points_a, data.points_q, method=method, inlier_threshold_m=threshold_m, seed=args.seed)
         T, ok = res.transform, res.success
@@ -170,6 +193,12 @@ def run(args: argparse.Namespace) -> int:
         raise HoryonInputError(f"--outlier-ratios must lie in [0, 1), got {args.outlier_ratios}")
     torch.set_num_threads(args.threads)
     methods = list(dict.fromkeys(args.methods))
+    if "kiss-matcher" in methods:
+        try:
+            import kiss_matcher  # noqa: F401
+        except ImportError:
+            print("kiss-matcher is not installed (pip install kiss-matcher): left out")
+            methods.remove("kiss-matcher")
     if "open3d" in methods:
         import open3d as o3d
 
@@ -177,7 +206,10 @@ def run(args: argparse.Namespace) -> int:
         o3d.utility.set_verbosity_level(o3d.utility.VerbosityLevel.Error)
     signature = _settings_signature(args)
     results = _load_previous(args.output, signature)
-    settings = [(n, r, s) for n in args.sizes for r in args.outlier_ratios for s in args.noise_mm]
+    if args.goal:
+        settings = [(n, r, 2.0) for n, r in GOAL]
+    else:
+        settings = [(n, r, s) for n in args.sizes for r in args.outlier_ratios for s in args.noise_mm]
     load_before = os.getloadavg()
 
     warm = make_object_correspondences(500, 0.5, 0.001, np.random.default_rng(12345))
@@ -214,4 +246,21 @@ def run(args: argparse.Namespace) -> int:
     )
     shown = {k: results[k] for k in (_setting_key(*s) for s in settings) if k in results}
     _print_table(shown, methods, title)
+    if args.goal:
+        _print_goal(results, methods)
     return 0
+
+
+def _print_goal(results: dict, methods: list[str]) -> None:
+    """Whether :data:`GOAL_METHOD` holds the goal and beats Open3D's RANSAC in the same run, per row."""
+    for (n, ratio), (need, ms_max) in GOAL.items():
+        per = results.get(_setting_key(n, ratio, 2.0), {})
+        if GOAL_METHOD not in per:
+            continue
+        s = per[GOAL_METHOD]
+        others = {m: per[m]["success"] for m in methods if m != GOAL_METHOD and m in per}
+        ok = s["success"] >= need and (ms_max is None or s["ms_median"] <= ms_max) and s["success"] > others.get("open3d", -1.0)
+        limit = f", ≤ {ms_max:g} ms" if ms_max is not None else ""
+        rest = ", ".join(f"{m} {100 * v:.0f} %" for m, v in others.items())
+        print(f"goal N={n} {100 * ratio:g} % outliers: ≥ {100 * need:g} %{limit}, above open3d → "
+              f"{GOAL_METHOD} {100 * s['success']:.0f} % in {s['ms_median']:.1f} ms ({rest}): {'met' if ok else 'NOT met'}")

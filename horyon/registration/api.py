@@ -92,9 +92,11 @@ def register(
             so a CUDA tensor runs on the GPU), row i corresponds to row i of ``points_q``.
         points_q: (N, 3) points in metres.
         method: ``"kabsch"`` (least squares on all points, for clean data), ``"ransac"``
-            (3-point RANSAC, options in :class:`~horyon.registration.ransac.RansacOptions`) or
+            (3-point RANSAC, options in :class:`~horyon.registration.ransac.RansacOptions`),
             ``"sc2"`` (spectral + second-order consistency, options in
-            :class:`~horyon.registration.sc2.SC2Options`).
+            :class:`~horyon.registration.sc2.SC2Options`) or ``"cliques"`` (local cliques of the
+            length-consistency graph with an early stop, for 90–99 % outliers; options in
+            :class:`~horyon.registration.cliques.CliqueOptions`).
         inlier_threshold_m: a correspondence is an inlier when ``‖R a + t − q‖`` is below this
             (metres; table-top objects need millimetres). Also the default length tolerance.
         weights: optional (N,) non-negative confidences (e.g. match scores) used in every
