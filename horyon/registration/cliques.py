@@ -31,7 +31,7 @@ import torch
 
 from horyon.errors import HoryonInputError
 from horyon.registration.consistency import batched_length_compatibility, leading_eigenvector, length_compatibility, select_seeds
-from horyon.registration.kabsch import count_inliers, refine, weighted_kabsch
+from horyon.registration.kabsch import count_inliers, fit_sets, refine
 
 
 @dataclass
@@ -91,14 +91,7 @@ def _local_hypotheses(
     w = leading_eigenvector(local, iterations=options.power_iterations) * valid
     m = min(options.consensus_size, k)
     wk, pos = torch.topk(w, m, dim=1)
-    members = torch.gather(idx, 1, pos)
-    wk = wk.to(points_a.dtype)
-    if weights is not None:
-        wk = wk * weights[members]
-    usable = (wk > 0).sum(1) >= 3
-    R, t = weighted_kabsch(points_a[members], points_q[members], torch.where(usable[:, None], wk, torch.ones_like(wk)))
-    usable &= torch.isfinite(R).flatten(1).all(1) & torch.isfinite(t).all(1)
-    return R, t, usable
+    return fit_sets(points_a, points_q, torch.gather(idx, 1, pos), wk, weights)
 
 
 def clique_register(

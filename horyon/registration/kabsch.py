@@ -106,3 +106,25 @@ def refine(
             break
         R, t = R_new, t_new
     return R, t
+
+
+def fit_sets(
+    points_a: torch.Tensor, points_q: torch.Tensor, members: torch.Tensor, set_weights: torch.Tensor, weights: torch.Tensor | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Weighted Kabsch per consensus set, all sets at once.
+
+    Args:
+        members: (K, m) long indices into the N correspondences.
+        set_weights: (K, m) non-negative weights inside each set (0 = not a member).
+        weights: optional (N,) correspondence confidences, multiplied in.
+
+    Returns:
+        R (K, 3, 3), t (K, 3) and (K,) bool usable: at least 3 weighted members and a finite fit.
+    """
+    w = set_weights.to(points_a.dtype)
+    if weights is not None:
+        w = w * weights[members]
+    usable = (w > 0).sum(1) >= 3
+    R, t = weighted_kabsch(points_a[members], points_q[members], torch.where(usable[:, None], w, torch.ones_like(w)))
+    usable &= torch.isfinite(R).flatten(1).all(1) & torch.isfinite(t).all(1)
+    return R, t, usable

@@ -30,7 +30,7 @@ import torch
 
 from horyon.errors import HoryonInputError
 from horyon.registration.consistency import batched_length_compatibility, leading_eigenvector, length_compatibility, select_seeds
-from horyon.registration.kabsch import count_inliers, refine, weighted_kabsch
+from horyon.registration.kabsch import count_inliers, fit_sets, refine
 
 
 @dataclass
@@ -145,12 +145,7 @@ def sc2_register(
     k1 = min(options.consensus_k1, n)
     k2 = min(options.consensus_k2, k1)
     idx, w = _consensus_sets(a32, q32, c_seeds, c_landmarks, landmark_idx, seeds, tol, k1, k2)
-    w = w.to(points_a.dtype)
-    if weights is not None:
-        w = w * weights[idx]
-    usable = (w > 0).sum(1) >= 3
-    R, t = weighted_kabsch(points_a[idx], points_q[idx], torch.where(usable[:, None], w, torch.ones_like(w)))
-    usable &= torch.isfinite(R).flatten(1).all(1) & torch.isfinite(t).all(1)
+    R, t, usable = fit_sets(points_a, points_q, idx, w, weights)
     if not bool(usable.any()):
         return torch.full((3, 3), float("nan"), dtype=points_a.dtype, device=dev), torch.zeros(3, dtype=points_a.dtype, device=dev), 0
     R, t = R[usable], t[usable]
