@@ -47,6 +47,7 @@ class PoseEstimate:
     matches_query_uv: np.ndarray | None = None
     inliers: np.ndarray | None = None  # (N,) bool
     boxes: tuple | None = None  # (anchor box, query box) used for the crops, full-image xywh
+    inlier_threshold_m: float | None = None  # the registration's inlier distance, metres
     timings_s: dict[str, float] = field(default_factory=dict)
 
     @classmethod

@@ -72,3 +72,12 @@ def lift_pixel_matches(
         points_query_m=pq[both[kq]],
         scores=np.asarray(scores)[both],
     )
+
+
+def object_extent_m(points_m: np.ndarray, low: float = 5.0, high: float = 95.0) -> float:
+    """Robust 3D extent of (M, 3) points in metres: the distance between their per-axis ``low`` and
+    ``high`` percentile corners (a few stray depths do not count). 0 for fewer than 2 points."""
+    pts = np.asarray(points_m, dtype=np.float64).reshape(-1, 3)
+    if len(pts) < 2:
+        return 0.0
+    return float(np.linalg.norm(np.percentile(pts, high, axis=0) - np.percentile(pts, low, axis=0)))

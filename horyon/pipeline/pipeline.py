@@ -17,7 +17,7 @@ from horyon.core.contracts import Correspondences, CropView, Localisation, Local
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import SquareCrop, box_from_mask, square_crop_from_box
 from horyon.pipeline.config import DEFAULT_CROP_SIZE_PX, PipelineConfig
-from horyon.pipeline.lift import crop_mask_to_full, crop_uv_to_full_pixels, in_mask, lift_pixel_matches
+from horyon.pipeline.lift import crop_mask_to_full, crop_uv_to_full_pixels, in_mask, lift_pixel_matches, object_extent_m
 from horyon.pipeline.registry import AUTO, make_correspondences, make_localiser
 from horyon.core.frame import RGBDFrame
 
@@ -214,12 +214,17 @@ class PoseEstimator:
         from horyon.registration import register
 
         reg_cfg = cfg.registration
+        threshold_m = reg_cfg.inlier_threshold_m
+        if reg_cfg.threshold_fraction is not None:
+            threshold_m = reg_cfg.threshold_fraction * object_extent_m(lifted.points_anchor_m)
+            if not threshold_m > 0:
+                return PoseEstimate.failure("the matches have no 3D extent (all at one point)", **matches, **common)
         with _timed(timings, "register"):
             reg = register(
                 lifted.points_anchor_m,
                 lifted.points_query_m,
                 method=reg_cfg.method,
-                inlier_threshold_m=reg_cfg.inlier_threshold_m,
+                inlier_threshold_m=threshold_m,
                 seed=reg_cfg.seed,
                 min_inliers=reg_cfg.min_inliers,
                 options=reg_cfg.options,
@@ -231,6 +236,7 @@ class PoseEstimator:
             reason="" if reg.success else f"registration failed: {reg.reason}",
             n_inliers=int(inliers.sum()),
             inliers=inliers,
+            inlier_threshold_m=float(threshold_m),
             **matches,
             **common,
         )
