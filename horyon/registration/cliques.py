@@ -7,8 +7,8 @@ Steps, all batched in torch on the points' device:
    smaller): inliers are compatible with every other inlier, so they rank high;
 2. seeds in that order, thinned by non-maximum suppression on A (``nms_radius_m``), taken
    ``seeds_per_batch`` at a time;
-3. per seed, its neighbourhood (its compatible correspondences, the ``max_neighbours`` of highest
-   degree) and the compatibility graph inside it. An inlier seed's neighbourhood holds every
+3. per seed, its neighbourhood (its compatible correspondences, a random ``max_neighbours`` of them
+   when there are more) and the compatibility graph inside it. An inlier seed's neighbourhood holds every
    inlier, which form a near-clique there, while the outliers it drew are compatible with few of
    them: the leading eigenvector of the local graph picks the clique (this is SC², second-order
    compatibility, computed only where it is needed);
@@ -43,7 +43,7 @@ class CliqueOptions:
         landmarks: correspondences the degrees of step 1 are counted against.
         max_seeds: most seeds tried in all.
         seeds_per_batch: seeds whose hypotheses are built and scored together.
-        max_neighbours: most neighbours of a seed kept for its local graph (highest degree first).
+        max_neighbours: most neighbours of a seed kept for its local graph (a random sample of them).
         consensus_size: correspondences of a local clique that enter its Kabsch fit.
         agree: hypotheses that must agree with the best before the search stops (0: try every seed).
         nms_radius_m: seed non-maximum-suppression radius on A in metres (None: the inlier threshold).
@@ -77,13 +77,15 @@ class CliqueOptions:
 
 def _local_hypotheses(
     a32: torch.Tensor, q32: torch.Tensor, points_a: torch.Tensor, points_q: torch.Tensor, seeds: torch.Tensor,
-    degree: torch.Tensor, tol: float, weights: torch.Tensor | None, options: CliqueOptions,
+    tol: float, weights: torch.Tensor | None, options: CliqueOptions, generator: torch.Generator,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Steps 3–4 for (B,) seeds: (B, 3, 3) R, (B, 3) t float64 and (B,) bool usable."""
     rows = length_compatibility(a32, q32, tol, rows=seeds)  # (B, N), the seed itself 0
     rows[torch.arange(len(seeds), device=seeds.device), seeds] = 1.0
     k = int(min(options.max_neighbours, int(rows.sum(1).max())))
-    rank = rows * (degree[None, :] + 1.0)  # neighbours first, high degree first
+    # an unbiased sample of the neighbours: ranking by degree crowds a local clique into the object's
+    # best-textured part, and its Kabsch fit is then worse conditioned
+    rank = rows * (1.0 + torch.rand(rows.shape, generator=generator, device=rows.device, dtype=rows.dtype))
     rank[torch.arange(len(seeds), device=seeds.device), seeds] = float("inf")
     val, idx = torch.topk(rank, k, dim=1)
     valid = (val > 0).to(a32.dtype)
@@ -122,7 +124,7 @@ def clique_register(
     best_count, scored, poses = -1, 0, []
     for start in range(0, len(seeds), options.seeds_per_batch):
         R, t, usable = _local_hypotheses(a32, q32, points_a, points_q, seeds[start : start + options.seeds_per_batch],
-                                         degree, tol, weights, options)
+                                         tol, weights, options, generator)
         if not bool(usable.any()):
             continue
         R, t = R[usable], t[usable]
