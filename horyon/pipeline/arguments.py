@@ -25,9 +25,11 @@ def add_method_arguments(
     parser.add_argument("--method", default=method_default, choices=methods,
                         help=f"correspondence method (default {method_default})" if method_default else "correspondence method")
     crops = ([AUTO] if crop_default == AUTO else []) + sorted(LOCALISERS)
-    parser.add_argument("--crop", default=crop_default, choices=crops, help=f"localiser (default {crop_default})")
+    auto_crop = ": 'box' when both views have a box or mask, else 'self', the offline localiser" if crop_default == AUTO else ""
+    parser.add_argument("--crop", default=crop_default, choices=crops, help=f"localiser (default {crop_default}{auto_crop})")
     masks = ([AUTO] if mask_default == AUTO else []) + list(MASK_MODES)
-    parser.add_argument("--mask", default=mask_default, choices=masks, help=f"mask filter (default {mask_default})")
+    auto_mask = ": 'oracle' with masks given, else 'none'" if mask_default == AUTO else ""
+    parser.add_argument("--mask", default=mask_default, choices=masks, help=f"mask filter (default {mask_default}{auto_mask})")
     parser.add_argument("--checkpoint", help="model checkpoint (method horyon; = --set correspondences.checkpoint=PATH)")
     parser.add_argument("--localiser", help="localiser checkpoint for --crop self (= --set localiser.checkpoint=PATH)")
     parser.add_argument("--detector", help="GroundingDINO folder or hub id for --crop gdino (= --set localiser.detector=...)")
