@@ -90,6 +90,8 @@ class RegistrationConfig(MethodOptions):
         threshold_fraction: when set, the inlier distance is this fraction of the object's 3D extent
             (:func:`~horyon.pipeline.lift.object_extent_m` of the anchor's lifted matches), so that it
             scales with the scene: depth in the wrong unit no longer makes every match an inlier.
+        threshold_cap_fraction: when set, the inlier distance is at most this fraction of that extent
+            (it only ever shrinks the threshold: small or wrongly scaled scenes).
         min_inliers: fewest inliers for success (None: the method's default).
         seed: seed of the random choices.
         options: the method's options dataclass.
@@ -98,6 +100,7 @@ class RegistrationConfig(MethodOptions):
     method: str = "sc2"
     inlier_threshold_m: float = 0.01
     threshold_fraction: float | None = None
+    threshold_cap_fraction: float | None = None
     min_inliers: int | None = None
     seed: int = 0
     options: Any = None
@@ -124,9 +127,10 @@ class PipelineConfig:
             raise HoryonInputError(f"mask: expected one of {[AUTO, *MASK_MODES]}, got {self.mask!r}")
         if self.crop.border not in CROP_BORDERS:
             raise HoryonInputError(f"crop.border: expected one of {list(CROP_BORDERS)}, got {self.crop.border!r}")
-        fraction = self.registration.threshold_fraction
-        if fraction is not None and not 0.0 < fraction < 1.0:
-            raise HoryonInputError(f"registration.threshold_fraction: expected a fraction in (0, 1), got {fraction}")
+        for key in ("threshold_fraction", "threshold_cap_fraction"):
+            fraction = getattr(self.registration, key)
+            if fraction is not None and not 0.0 < fraction < 1.0:
+                raise HoryonInputError(f"registration.{key}: expected a fraction in (0, 1), got {fraction}")
         if self.crop.size_px is not None and not 32 <= self.crop.size_px <= 2048:
             raise HoryonInputError(f"crop.size_px: expected 32–2048 pixels (the paper uses 384), got {self.crop.size_px}")
 

@@ -215,8 +215,12 @@ class PoseEstimator:
 
         reg_cfg = cfg.registration
         threshold_m = reg_cfg.inlier_threshold_m
-        if reg_cfg.threshold_fraction is not None:
-            threshold_m = reg_cfg.threshold_fraction * object_extent_m(lifted.points_anchor_m)
+        if reg_cfg.threshold_fraction is not None or reg_cfg.threshold_cap_fraction is not None:
+            extent_m = object_extent_m(lifted.points_anchor_m)
+            if reg_cfg.threshold_fraction is not None:
+                threshold_m = reg_cfg.threshold_fraction * extent_m
+            if reg_cfg.threshold_cap_fraction is not None:
+                threshold_m = min(threshold_m, reg_cfg.threshold_cap_fraction * extent_m)
             if not threshold_m > 0:
                 return PoseEstimate.failure("the matches have no 3D extent (all at one point)", **matches, **common)
         with _timed(timings, "register"):
