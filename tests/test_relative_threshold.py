@@ -46,7 +46,7 @@ def test_object_extent_ignores_stray_points():
 
 def test_a_scene_in_centimetres_is_not_all_inliers_with_a_relative_threshold(demo_pair):
     (fa, fq), (ha, hq) = demo_pair
-    absolute = PoseEstimator(pipeline_config("xfeat", "oracle", "oracle"))
+    absolute = PoseEstimator(pipeline_config("xfeat", "oracle", "oracle", ["registration.threshold_cap_fraction=null"]))
     relative = PoseEstimator(pipeline_config("xfeat", "oracle", "oracle", ["registration.threshold_fraction=0.068"]))
     right = relative.estimate(fa, fq, "object", ha, hq)
     assert right.success and 0.003 < right.inlier_threshold_m < 0.03
@@ -59,6 +59,18 @@ def test_a_scene_in_centimetres_is_not_all_inliers_with_a_relative_threshold(dem
     assert wrong_rel.n_inliers < 0.9 * wrong_rel.n_matches
     assert abs(wrong_rel.n_inliers - right.n_inliers) <= 0.1 * right.n_inliers + 2  # scale-free: the same verdicts
     assert rotation_error_deg(wrong_rel.T_a2q_m, right.T_a2q_m) < 1.0
+
+
+def test_the_default_cap_keeps_a_wrongly_scaled_scene_from_being_all_inliers(demo_pair):
+    (fa, fq), (ha, hq) = demo_pair
+    default = PoseEstimator(pipeline_config("xfeat", "oracle", "oracle"))
+    uncapped = PoseEstimator(pipeline_config("xfeat", "oracle", "oracle", ["registration.threshold_cap_fraction=null"]))
+    right = default.estimate(fa, fq, "object", ha, hq)
+    assert right.inlier_threshold_m == pytest.approx(0.01)  # a 10+ cm object: the absolute 10 mm holds
+    small = [_scaled(fa, 0.1), _scaled(fq, 0.1)]
+    capped, loose = default.estimate(*small, "object", ha, hq), uncapped.estimate(*small, "object", ha, hq)
+    assert loose.n_inliers > 0.8 * loose.n_matches
+    assert capped.inlier_threshold_m < 0.003 and capped.n_inliers < 0.6 * capped.n_matches
 
 
 def test_the_fraction_must_be_a_fraction():

@@ -90,8 +90,10 @@ class RegistrationConfig(MethodOptions):
         threshold_fraction: when set, the inlier distance is this fraction of the object's 3D extent
             (:func:`~horyon.pipeline.lift.object_extent_m` of the anchor's lifted matches), so that it
             scales with the scene: depth in the wrong unit no longer makes every match an inlier.
-        threshold_cap_fraction: when set, the inlier distance is at most this fraction of that extent
-            (it only ever shrinks the threshold: small or wrongly scaled scenes).
+        threshold_cap_fraction: when set (default 0.1), the inlier distance is at most this fraction
+            of that extent. It only ever shrinks the threshold, for small objects and for scenes whose
+            depth came in too small a unit (centimetres or metres read as millimetres), where an
+            absolute 10 mm would make nearly every match an inlier. ``null`` turns it off.
         min_inliers: fewest inliers for success (None: the method's default).
         seed: seed of the random choices.
         options: the method's options dataclass.
@@ -100,7 +102,7 @@ class RegistrationConfig(MethodOptions):
     method: str = "sc2"
     inlier_threshold_m: float = 0.01
     threshold_fraction: float | None = None
-    threshold_cap_fraction: float | None = None
+    threshold_cap_fraction: float | None = 0.1
     min_inliers: int | None = None
     seed: int = 0
     options: Any = None
