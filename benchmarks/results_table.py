@@ -124,7 +124,8 @@ def main() -> int:
             "scores 0 and is counted. Depth is rendered from the ground truth (see the dataset README). "
             "Made by `benchmarks/lmo_table.sh` then `python benchmarks/results_table.py RUNS`. Every method runs "
             "with the package defaults (Horyon-lite: the shipped checkpoint, matches in both directions, no cap, "
-            "1024 registration seeds; docs/MODEL_CARD.md, \"Inference settings\").",
+            "1024 registration seeds; docs/MODEL_CARD.md, \"Inference settings\"; every method: inlier threshold "
+            "10 mm, at most a tenth of the object's extent, docs/REGISTRATION.md).",
             "",
             table,
             "",
