@@ -26,7 +26,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--dataset", type=Path, required=True, help="BOP dataset folder")
     p.add_argument("--split", default="test")
-    p.add_argument("--crop", choices=["self", "gdino"], default="self")
+    from horyon.pipeline.registry import TEXT_LOCALISERS
+
+    p.add_argument("--crop", choices=sorted(TEXT_LOCALISERS), default="self")
     p.add_argument("--localiser", help="localiser checkpoint for --crop self (default: the packaged one)")
     p.add_argument("--detector", help="GroundingDINO folder or hub id for --crop gdino")
     p.add_argument("--prompt-type", default="standard", choices=list(PROMPT_TYPES))

@@ -40,7 +40,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     from horyon.errors import HoryonInputError
     from horyon.evaluate.options import parse_shard
-    from horyon.pipeline.arguments import check_device, shortcut_overrides
+    from horyon.pipeline.arguments import pipeline_overrides
     from horyon.suites import get_suite
     from horyon.suites.run import BenchmarkOptions, benchmark_markdown, merge_benchmark, run_benchmark
 
@@ -49,12 +49,11 @@ def run(args: argparse.Namespace) -> int:
         get_suite(n)
     if not args.merge and not args.method:
         raise HoryonInputError("--method is required (or --merge)")
-    check_device(args.device)
     opts = BenchmarkOptions(
         root=Path(args.root), out=Path(args.out), method=args.method or "", datasets=names, crop=args.crop,
         mask=args.mask, prompt_type=args.prompt_type, prompts=Path(args.prompts) if args.prompts else None,
         pairs_per_dataset=args.pairs_per_dataset, seed=args.seed, min_visib=args.min_visib,
-        overrides=shortcut_overrides(args) + list(args.overrides), device=args.device,
+        overrides=pipeline_overrides(args), device=args.device,
         shard=parse_shard(args.shard) if args.shard else None,
         limit=args.limit, overwrite=args.overwrite, progress=not args.no_progress,
     )

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from horyon.data.prompts import PROMPT_TYPES
 from horyon.evaluate.sanity import SANITY_METHODS
-from horyon.pipeline.arguments import add_method_arguments, check_device, shortcut_overrides
+from horyon.pipeline.arguments import add_method_arguments, pipeline_overrides
 from horyon.pipeline.registry import DEFAULT_METHOD
 
 
@@ -49,7 +49,7 @@ def run(args: argparse.Namespace) -> int:
     if args.method and args.poses:
         raise HoryonInputError("give --method or --poses, not both")
     args.method = args.method or (None if args.poses else DEFAULT_METHOD)
-    check_device(args.device)
+    overrides = pipeline_overrides(args)
     missing = [f"--{k}" for k in ("dataset", "pairs") if not getattr(args, k)]
     if missing:
         raise HoryonInputError(f"{' and '.join(missing)} required (or --merge OUTDIR ...)")
@@ -64,7 +64,7 @@ def run(args: argparse.Namespace) -> int:
         models=args.models,
         crop=args.crop,
         mask=args.mask,
-        overrides=shortcut_overrides(args) + list(args.overrides),
+        overrides=overrides,
         device=args.device,
         prompt_type=args.prompt_type,
         prompts=Path(args.prompts) if args.prompts else None,

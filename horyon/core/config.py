@@ -52,11 +52,12 @@ def to_dict(config: Any) -> dict:
 def valid_keys(cls: type, prefix: str = "") -> list[str]:
     """Every dotted key a config class takes (options keys for the default method included)."""
     out = []
-    for f in dataclasses.fields(cls):
-        hint = _hints(cls)[f.name]
-        sub = _dataclass_of(hint)
-        if f.name == "options" and hasattr(cls, "options_type"):
-            options_cls = cls.options_type(_default(dataclasses.fields(cls)[0], cls))
+    hints = _hints(cls)
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for name, f in fields.items():
+        sub = _dataclass_of(hints[name])
+        if name == "options" and hasattr(cls, "options_type"):
+            options_cls = cls.options_type(_default(fields["method"], cls))
             out += valid_keys(options_cls, prefix) if options_cls is not None else []
         elif sub is not None:
             out += valid_keys(sub, f"{prefix}{f.name}.")
@@ -81,31 +82,37 @@ def from_dict(cls: type[C], data: Any, where: str = "config", path: str = "") ->
     hints = _hints(cls)
     data = dict(data)
     kwargs: dict[str, Any] = {}
-    valid = [path + k for k in valid_keys(cls)]
+    options_cls = None
     if "options" in fields and hasattr(cls, "options_type"):
         method = _coerce(data.get("method", _default(fields["method"], cls)), str, where, f"{path}method")
         options_cls = cls.options_type(method)
         options = data.pop("options", None)
         flat = {k: data.pop(k) for k in list(data) if k not in fields}
-        valid = [path + k for k in fields if k != "options"]
         if options_cls is not None:
-            valid += [path + k for k in valid_keys(options_cls)]
             stray = sorted(set(flat) - {f.name for f in dataclasses.fields(options_cls)})
             if stray:
-                raise HoryonInputError(f"{where}: unknown key {path}{stray[0]}; valid keys: {', '.join(valid)}")
+                raise HoryonInputError(f"{where}: unknown key {path}{stray[0]}; valid keys: {_valid(cls, options_cls, path)}")
             merged = {**(to_dict(options) if dataclasses.is_dataclass(options) else options or {}), **flat}
             kwargs["options"] = from_dict(options_cls, merged, where, path)
         elif flat or options:
             raise HoryonInputError(f"{where}: {path}method {method!r} takes no options, got {sorted(flat) or options}")
     unknown = sorted(set(data) - set(fields))
     if unknown:
-        raise HoryonInputError(f"{where}: unknown key {path}{unknown[0]}; valid keys: {', '.join(valid)}")
+        raise HoryonInputError(f"{where}: unknown key {path}{unknown[0]}; valid keys: {_valid(cls, options_cls, path)}")
     for name, value in data.items():
         kwargs[name] = _coerce(value, hints[name], where, path + name)
     try:
         return cls(**kwargs)
     except TypeError as exc:
         raise HoryonInputError(f"{where}: {path.rstrip('.') or cls.__name__}: {exc}") from None
+
+
+def _valid(cls: type, options_cls: type | None, path: str) -> str:
+    """The keys a node takes, for error messages: with a chosen method, its options' keys (not the default's)."""
+    if not hasattr(cls, "options_type"):
+        return ", ".join(path + k for k in valid_keys(cls))
+    own = [path + f.name for f in dataclasses.fields(cls) if f.name != "options"]
+    return ", ".join(own + ([path + k for k in valid_keys(options_cls)] if options_cls is not None else []))
 
 
 def partial_dict(cls: type, data: Any, where: str = "config", path: str = "") -> dict:
@@ -160,10 +167,8 @@ def apply_overrides(config: C, overrides: list[str] | dict | None, where: str = 
     """A copy of ``config`` with ``key=value`` strings (or a nested / dotted-key dict) applied."""
     if not overrides:
         return config
-    if isinstance(overrides, dict):
-        overrides = [f"{k}={yaml.safe_dump(v, default_flow_style=True).strip().removesuffix('...').strip()}"
-                     for k, v in flatten(overrides).items()]
-    return from_dict(type(config), merge(to_dict(config), parse_overrides(overrides)), where)
+    nested = _nest(flatten(overrides)) if isinstance(overrides, dict) else parse_overrides(overrides)
+    return from_dict(type(config), merge(to_dict(config), nested), where)
 
 
 def read_yaml(path: str | Path, what: str = "--config") -> dict:
@@ -188,6 +193,18 @@ def flatten(d: dict, prefix: str = "") -> dict:
             out.update(flatten(v, f"{prefix}{k}."))
         else:
             out[prefix + k] = v
+    return out
+
+
+def _nest(flat: dict) -> dict:
+    """``{"a.b": 1}`` → ``{"a": {"b": 1}}`` (the inverse of :func:`flatten`)."""
+    out: dict = {}
+    for key, value in flat.items():
+        *parents, leaf = key.split(".")
+        node = out
+        for p in parents:
+            node = node.setdefault(p, {})
+        node[leaf] = value
     return out
 
 

@@ -64,7 +64,9 @@ def parse_shard(text: str) -> tuple[int, int]:
     return i, n
 
 
-def check_options(opts: EvalOptions) -> None:
+def check_options(opts: EvalOptions) -> Any:
+    """Refuse inconsistent options; returns the pipeline config a pipeline method runs (built once,
+    so a bad ``--set`` fails before anything runs), else None."""
     if (opts.method is None) == (opts.poses is None):
         raise HoryonInputError("give exactly one of --method NAME or --poses predictions.csv")
     from horyon.pipeline.registry import LOCALISERS, MASK_MODES
@@ -73,9 +75,7 @@ def check_options(opts: EvalOptions) -> None:
         raise HoryonInputError(f"--crop must be one of {sorted(LOCALISERS)}, got {opts.crop!r}")
     if opts.mask not in MASK_MODES:
         raise HoryonInputError(f"--mask must be one of {list(MASK_MODES)}, got {opts.mask!r}")
-    if opts.runs_pipeline:
-        opts.pipeline_config()  # a bad --set fails before anything runs
-    elif opts.overrides:
+    if not opts.runs_pipeline and opts.overrides:
         raise HoryonInputError(f"--set configures a pipeline method, not {opts.method or '--poses'}")
     if opts.prompt_type not in PROMPT_TYPES:
         raise HoryonInputError(f"--prompt-type must be one of {list(PROMPT_TYPES)}, got {opts.prompt_type!r}")
@@ -83,3 +83,4 @@ def check_options(opts: EvalOptions) -> None:
         raise HoryonInputError(f"--limit must be >= 1, got {opts.limit}")
     if opts.viz_pairs < 0:
         raise HoryonInputError(f"--viz-pairs must be >= 0, got {opts.viz_pairs}")
+    return opts.pipeline_config() if opts.runs_pipeline else None

@@ -9,7 +9,9 @@ from __future__ import annotations
 import csv
 import io
 import json
+import typing
 from dataclasses import dataclass, field, fields
+from typing import Any
 from pathlib import Path
 
 import numpy as np
@@ -97,6 +99,27 @@ class PairRow:
                 out.append(str(value))
         return out
 
+    @classmethod
+    def from_csv(cls, row: dict[str, str]) -> "PairRow":
+        """The inverse of :meth:`to_csv`, from a row read with :func:`read_per_pair` (column → text)."""
+        hints = typing.get_type_hints(cls)
+        values: dict[str, Any] = {}
+        for f in fields(cls):
+            kind = hints[f.name]
+            if "columns" in f.metadata:
+                texts = [row[c] for c in f.metadata["columns"]]
+                values[f.name] = None if all(t == "" for t in texts) else tuple(float(t) for t in texts)
+            elif kind is bool:
+                values[f.name] = row[f.name] == "1"
+            elif kind is dict:
+                values[f.name] = json.loads(row[f.name])
+            elif kind is str:
+                values[f.name] = row[f.name]
+            else:  # int, float, or one of them | None
+                number = int if int in (kind, *typing.get_args(kind)) else float
+                values[f.name] = None if row[f.name] == "" else number(row[f.name])
+        return cls(**values)
+
     def to_record(self) -> PairRecord:
         """The summary's view of the row (its scores as :class:`~horyon.evaluate.scoring.PairScores`)."""
         from horyon.evaluate.scoring import PairScores
@@ -113,22 +136,11 @@ class PairRow:
 PER_PAIR_HEADER: tuple[str, ...] = tuple(
     c for f in fields(PairRow) for c in (f.metadata["columns"] if "columns" in f.metadata else (f.name,))
 )
-PAIR_COLUMNS = ("pair_id", "obj_id", "scene_a", "im_a", "inst_a", "scene_q", "im_q", "inst_q")
 
 
 def row_to_record(row: dict[str, str]) -> PairRecord:
     """A per_pair.csv row (column → text) as the summary's :class:`PairRecord`."""
-    num = lambda v: None if v == "" else float(v)  # noqa: E731
-    failed = row["failed"] == "1"
-    scores_row = PairRow(
-        *(int(row[c]) for c in PAIR_COLUMNS), failed=failed, reason=row["reason"], seconds=float(row["seconds"]),
-        pose=None, e_vsd=tuple(float(row[c]) for c in VSD_TAU_COLUMNS), e_mssd=float(row["e_mssd"]),
-        e_mspd=float(row["e_mspd"]), e_add=float(row["e_add"]), add_type=row["add_type"],
-        vsd_recall=float(row["vsd_recall"]), mssd_recall=float(row["mssd_recall"]), mspd_recall=float(row["mspd_recall"]),
-        ar=float(row["ar"]), add_correct=row["add_correct"] == "1", iou_a=num(row["iou_a"]), iou_q=num(row["iou_q"]),
-        n_matches=None, n_inliers=None, shortcuts=json.loads(row["shortcuts"]),
-    )
-    return scores_row.to_record()
+    return PairRow.from_csv(row).to_record()
 
 
 def read_per_pair(path: Path, repair: bool = False) -> list[dict[str, str]]:

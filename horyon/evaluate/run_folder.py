@@ -110,8 +110,10 @@ def make_config(opts: Any, dataset: Any, n_pairs_in_file: int, method: Any) -> d
 
     prompts_path = Path(opts.prompts) if opts.prompts else Path(dataset.root) / "prompts.json"
     settings = {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in asdict(ScoreSettings()).items()}
+    from horyon.pipeline.config import PipelineConfig
+
     method_cfg = getattr(getattr(method, "config", None), "to_dict", None)
-    pipeline = opts.pipeline_config() if opts.runs_pipeline else None
+    pipeline = method.config if isinstance(getattr(method, "config", None), PipelineConfig) else None  # what runs
     checkpoint = getattr(pipeline.correspondences.options, "checkpoint", None) if pipeline else None
     localiser = getattr(pipeline.localiser.options, "checkpoint", None) if pipeline else None
     config = {

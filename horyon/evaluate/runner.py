@@ -35,6 +35,7 @@ from horyon.evaluate.run_folder import finalise, make_config, portable_locations
 from horyon.evaluate.sanity import SANITY_METHODS
 from horyon.evaluate.shards import merge_shards
 from horyon.evaluate.sources import ExternalSource, MethodSource, Outcome, SanitySource, Views, instance, method_source
+from horyon.pipeline.registry import TEXT_LOCALISERS
 
 __all__ = [
     "EvalOptions", "finalise", "merge_shards", "parse_shard", "portable_locations", "print_summary",
@@ -78,12 +79,12 @@ def run_evaluation(opts: EvalOptions, method: Any = None, dataset: PoseDataset |
 
     if method is not None:
         opts = dataclasses.replace(opts, method=getattr(method, "name", type(method).__name__))
-    check_options(opts)
+    pipeline = check_options(opts)
     with run_folder_lock(Path(opts.out)):
-        return _run_evaluation(opts, method, dataset)
+        return _run_evaluation(opts, method, dataset, pipeline)
 
 
-def _run_evaluation(opts: EvalOptions, method: Any, dataset: PoseDataset | None) -> dict:
+def _run_evaluation(opts: EvalOptions, method: Any, dataset: PoseDataset | None, pipeline: Any) -> dict:
     from horyon.evaluate.scoring import ObjectEvalModel, ScoreSettings
 
     out = Path(opts.out)
@@ -102,7 +103,7 @@ def _run_evaluation(opts: EvalOptions, method: Any, dataset: PoseDataset | None)
     elif opts.method in SANITY_METHODS and method is None:
         source = SanitySource(opts.method)
     else:
-        source = method_source(opts, out, method)
+        source = method_source(opts, out, method, pipeline)
     prompts = None
     if isinstance(source, MethodSource) and _uses_prompts(source.method, opts.crop):
         prompts = _prompt_table(dataset, opts)
@@ -203,7 +204,7 @@ def _uses_prompts(method: Any, crop: str) -> bool:
     """Whether the method reads the prompt: a text-driven localiser, or a correspondence stage whose
     ``uses_prompt`` is not False (SIFT† and XFeat† need no prompt table at all)."""
     stage = getattr(method, "correspondences", None)
-    return crop in ("self", "gdino") or getattr(stage, "uses_prompt", True)
+    return crop in TEXT_LOCALISERS or getattr(stage, "uses_prompt", True)
 
 
 def _prompt_table(dataset: PoseDataset, opts: EvalOptions):

@@ -116,13 +116,13 @@ class MethodSource(PoseSource):
         return Outcome(pose_m_to_mm(est.T_a2q_m), "", est)
 
 
-def method_source(opts: Any, out: Path, method: PoseMethod | None = None) -> MethodSource:
+def method_source(opts: Any, out: Path, method: PoseMethod | None, pipeline: Any) -> MethodSource:
     """The source of a pipeline method: ``method`` as given, else a :class:`~horyon.pipeline.PoseEstimator`
-    of ``opts.pipeline_config()`` whose text localiser keeps its boxes in OUTDIR/detections."""
-    if method is None and not opts.runs_pipeline:
+    of the ``pipeline`` config whose text localiser keeps its boxes in OUTDIR/detections."""
+    if method is None and pipeline is None:
         raise HoryonInputError(f"--method {opts.method}: unknown; expected {', '.join(SANITY_METHODS)} or a pipeline method")
     if method is None:
         from horyon.pipeline import PoseEstimator
 
-        method = PoseEstimator(opts.pipeline_config(), cache_dir=str(out / "detections"))
+        method = PoseEstimator(pipeline, cache_dir=str(out / "detections"))
     return MethodSource(method, opts.crop, opts.mask)

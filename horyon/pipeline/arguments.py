@@ -63,15 +63,17 @@ def shortcut_overrides(args: argparse.Namespace) -> list[str]:
     return out
 
 
-def config_from_args(args: argparse.Namespace, method: str | None = None):
-    """The :class:`PipelineConfig` of parsed method arguments (``method`` overrides ``--method``)."""
+def pipeline_overrides(args: argparse.Namespace) -> list[str]:
+    """Every ``key=value`` of parsed method arguments (the shortcuts, then ``--set``), after checking ``--device``."""
+    check_device(args.device)
+    return shortcut_overrides(args) + list(args.overrides)
+
+
+def config_from_args(args: argparse.Namespace):
+    """The :class:`PipelineConfig` of parsed method arguments."""
     from horyon.pipeline.config import pipeline_config
 
-    check_device(args.device)
-    return pipeline_config(
-        method=method or args.method, crop=args.crop, mask=args.mask, device=args.device,
-        overrides=shortcut_overrides(args) + list(args.overrides),
-    )
+    return pipeline_config(args.method, args.crop, args.mask, pipeline_overrides(args), args.device)
 
 
 def check_device(device: str) -> None:
