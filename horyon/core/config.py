@@ -45,8 +45,17 @@ class MethodOptions:
 
 
 def to_dict(config: Any) -> dict:
-    """The config as plain nested dicts (what config files and checkpoints hold)."""
-    return dataclasses.asdict(config)
+    """The config as plain nested dicts and lists (what YAML, JSON config files and checkpoints hold:
+    tuples become lists; :func:`from_dict` turns them back)."""
+    return _plain(dataclasses.asdict(config))
+
+
+def _plain(value: Any) -> Any:
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
 
 
 def valid_keys(cls: type, prefix: str = "") -> list[str]:

@@ -2,11 +2,10 @@
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
-from horyon.core.config import from_dict
+from horyon.core.config import from_dict, to_dict
 from horyon.errors import HoryonInputError
 
 FAMILIES = ("lite", "gdino")
@@ -71,11 +70,7 @@ class HoryonConfig:
         return self.crop_size // 2
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["decoder_channels"] = list(self.decoder_channels)
-        if self.mask_decoder_channels is not None:
-            d["mask_decoder_channels"] = list(self.mask_decoder_channels)
-        return d
+        return to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "HoryonConfig":
@@ -107,7 +102,7 @@ class LossConfig:
         return self.tau_px * feature_size / self.tau_reference_size
 
     def to_dict(self) -> dict[str, Any]:
-        return dataclasses.asdict(self)
+        return to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "LossConfig":

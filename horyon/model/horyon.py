@@ -102,12 +102,16 @@ class HoryonModel(nn.Module):
         The frozen encoder comes from its packages (or ``encoder``, e.g. to share one).
         """
         config, state, _ = read_checkpoint(path)
-        model = cls(config, encoder=encoder)
-        try:
-            model.head.load_state_dict(state, strict=True)
-        except RuntimeError as exc:
-            raise HoryonInputError(f"checkpoint {path} does not match its config: {exc}") from exc
-        return model.to(device).eval()
+        return load_head_state(cls(config, encoder=encoder), state, path, "checkpoint").to(device).eval()
+
+
+def load_head_state(model: nn.Module, state: dict[str, torch.Tensor], path: str | Path, what: str) -> nn.Module:
+    """``model`` with its ``head`` loaded strictly from ``state``; a mismatch names ``what`` and ``path``."""
+    try:
+        model.head.load_state_dict(state, strict=True)
+    except RuntimeError as exc:
+        raise HoryonInputError(f"{what} {path} does not match its config: {exc}") from exc
+    return model
 
 
 def write_head(path: str | Path, head: nn.Module, metadata: dict, overwrite: bool = False) -> Path:

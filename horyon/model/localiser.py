@@ -21,7 +21,6 @@ Input: the whole image, longer side resized to ``image_size`` and zero-padded to
 
 from __future__ import annotations
 
-import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -70,9 +69,9 @@ class LocaliserConfig:
         return self.image_size // 4
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["decoder_channels"] = list(self.decoder_channels)
-        return d
+        from horyon.core.config import to_dict
+
+        return to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "LocaliserConfig":
@@ -167,13 +166,10 @@ class LocaliserModel(nn.Module):
 
     @classmethod
     def load(cls, path: str | Path, device: str | torch.device = "cpu", encoder: nn.Module | None = None) -> "LocaliserModel":
+        from horyon.model.horyon import load_head_state
+
         config, state, _ = read_localiser_checkpoint(path)
-        model = cls(config, encoder=encoder)
-        try:
-            model.head.load_state_dict(state, strict=True)
-        except RuntimeError as exc:
-            raise HoryonInputError(f"localiser checkpoint {path} does not match its config: {exc}") from exc
-        return model.to(device).eval()
+        return load_head_state(cls(config, encoder=encoder), state, path, "localiser checkpoint").to(device).eval()
 
 
 def checkpoint_format(path: str | Path) -> str | None:

@@ -13,7 +13,6 @@ steps and at the end, and ``--resume`` continues from it; batches are drawn from
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import time
 from dataclasses import dataclass, field
@@ -54,10 +53,9 @@ class LocaliserTrainConfig:
     model: LocaliserConfig = field(default_factory=LocaliserConfig)
 
     def to_dict(self) -> dict[str, Any]:
-        d = dataclasses.asdict(self)
-        d["model"] = self.model.to_dict()
-        d["mix"]["kind_weights"] = list(self.mix.kind_weights)
-        return d
+        from horyon.core.config import to_dict
+
+        return to_dict(self)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any], where: str = "config") -> "LocaliserTrainConfig":
