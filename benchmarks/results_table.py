@@ -132,7 +132,7 @@ def main() -> int:
             "## Prompt ablation (Horyon-lite, predicted mask)",
             "",
             "Self crop: the offline localiser (docs/MODEL_CARD.md, \"The localiser\") finds the object from the prompt "
-            "in both whole images.",
+            "in both whole images: the region scorer picks among the depth proposals of both views together.",
             "",
             ablation_table(args.runs, "self"),
             "",
@@ -148,9 +148,9 @@ def main() -> int:
             "",
             localise_table(args.runs),
             "",
-            "The same localiser on unseen synthetic objects (`data/loc-val`, 402 instances): recall 0.460 with "
-            "standard prompts, 0.060 with misleading ones, no box for 0.759 of absent-object prompts "
-            "(docs/MODEL_CARD.md, \"The localiser\", with the commands).",
+            "The same localiser on unseen synthetic objects (`data/loc-val`, 402 instances): recall 0.774 with "
+            "standard prompts, 0.002 with misleading ones, no box for 0.761 of absent-object prompts "
+            "(docs/MODEL_CARD.md, \"The localiser\", with the commands; the heat map alone: 0.460, 0.060, 0.759).",
             "",
         ]
     )

@@ -189,6 +189,7 @@ def test_cli_without_boxes_localises_and_says_so(files, tmp_path, capsys, monkey
     def fake_init(self, **options):  # no model: the shipped localiser is not what this test is about
         self.min_confidence, self.relative_threshold = 0.5, 0.5
         self._fingerprint, self.cache = "fake", self_localise.DetectionCache(None)
+        self.config, self.scorer, self.min_region_confidence = self_localise.SelfLocaliserConfig(proposals="none"), None, 0.2
 
     monkeypatch.setattr(self_localise.SelfLocaliser, "localise", fake_localise)
     monkeypatch.setattr(self_localise.SelfLocaliser, "__init__", fake_init)

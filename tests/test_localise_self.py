@@ -115,6 +115,12 @@ def test_missing_checkpoint_is_an_input_error(tmp_path, monkeypatch):
         SelfLocaliser(MaskModel(logits_with()), checkpoint="a.safetensors")
     import horyon.localise.self_localise as self_localise
 
+    monkeypatch.setattr(self_localise, "default_region_scorer_path", lambda: None)
+    with pytest.raises(HoryonInputError, match="region scorer.*localiser.proposals=none"):
+        SelfLocaliser(MaskModel(logits_with()))
+    assert SelfLocaliser(MaskModel(logits_with()), proposals="none").scorer is None
+    with pytest.raises(HoryonInputError, match="proposals must be one of depth, none"):
+        SelfLocaliser(MaskModel(logits_with()), proposals="edges")
     monkeypatch.setattr(self_localise, "default_localiser_path", lambda: None)
     with pytest.raises(HoryonInputError, match="--localiser"):
         SelfLocaliser()

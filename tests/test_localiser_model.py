@@ -109,19 +109,22 @@ def _frame(view):
     return RGBDFrame(view.rgb, view.depth_mm / 1000.0, Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], W, H), name="synthetic")
 
 
-def test_prompt_picks_the_right_one_of_two_same_shaped_objects(shipped):
+@pytest.mark.parametrize("proposals, options", [("none", {"min_confidence": 0.3}), ("depth", {"min_region_confidence": 0.01})])
+def test_prompt_picks_the_right_one_of_two_same_shaped_objects(shipped, proposals, options):
     """A red and a blue can: the prompt's colour decides which one is boxed, over ten scenes.
 
-    At a confidence threshold of 0.3 (the shipped default, 0.7, is tuned to say "not found" for absent
-    objects, and misses some of these); the box must overlap the right can (IoU ≥ 0.5) in at least 16
-    of the 20 queries and the wrong one never.
+    Both paths, each with a threshold below its default (the defaults are tuned to say "not found"
+    for absent objects, and miss some of these plain cans): the heat map alone at 0.3 (default 0.7),
+    the region scorer over depth proposals at 0.01 (default 0.2), i.e. its choice between the two
+    cans. The box must overlap the right can (IoU ≥ 0.5) in at least 16 of the 20 queries and the
+    wrong one never.
     """
     from horyon.geometry.crop import box_from_mask
     from horyon.localise.scoring import box_iou_xywh
     from horyon.localise.self_localise import SelfLocaliser
     from horyon.core.contracts import ViewHint
 
-    loc = SelfLocaliser(shipped.model, min_confidence=0.3)
+    loc = SelfLocaliser(shipped.model, proposals=proposals, **options)
     right = wrong = asked = 0
     for seed in range(10):
         view = two_can_scene(seed)
@@ -138,9 +141,13 @@ def test_prompt_picks_the_right_one_of_two_same_shaped_objects(shipped):
     assert asked >= 16 and right >= 0.8 * asked and wrong == 0, (right, wrong, asked)
 
 
-def test_prompt_of_an_absent_object_is_not_found(shipped):
+@pytest.mark.parametrize("proposals", ["none", "depth"])
+def test_prompt_of_an_absent_object_is_not_found(shipped, proposals):
     from horyon.core.contracts import ViewHint
+    from horyon.localise.self_localise import SelfLocaliser
 
     frame = _frame(two_can_scene(3))
-    result = shipped(frame, "yellow plastic traffic cone", ViewHint())
+    result = SelfLocaliser(shipped.model, proposals=proposals)(frame, "yellow plastic traffic cone", ViewHint())
     assert result.box_xywh is None and "not found" in result.reason
+    if proposals == "depth":
+        assert "depth proposals" in result.reason

@@ -61,3 +61,29 @@ def test_packaged_localiser_loads_and_is_the_recipe_of_configs_localiser_yaml():
     for cfg in (shipped, recipe):
         cfg.pop("output_dir")
     assert recipe == shipped and float(meta["train_wall_s"]) > 0
+
+
+def test_packaged_region_scorer_is_the_recipe_of_configs_region_scorer_yaml():
+    """`horyon train-region-scorer --config configs/region_scorer.yaml` reruns the shipped region
+    scorer's recipe (only output_dir may differ); the file is small (≤ 10 MB)."""
+    import json
+    from pathlib import Path
+
+    import numpy as np
+
+    from horyon.localise.self_localise import load_region_scorer
+    from horyon.model.horyon import read_head
+    from horyon.train.region_scorer import RegionScorerTrainConfig, load_region_scorer_config
+    from horyon.weights import default_region_scorer_path
+
+    path = default_region_scorer_path()
+    assert path is not None and path.stat().st_size <= 10 * 1024 * 1024
+    scorer = load_region_scorer(path)
+    probs = scorer.probabilities(np.zeros((3, scorer.config.descriptor_dim), np.float32), "yellow plastic duck")
+    assert probs.shape == (4,) and np.isclose(probs.sum(), 1.0)
+    meta = read_head(path, weights=False)[1]
+    shipped = RegionScorerTrainConfig.from_dict(json.loads(meta["recipe"])).to_dict()
+    recipe = load_region_scorer_config(Path(__file__).parents[1] / "configs" / "region_scorer.yaml").to_dict()
+    for cfg in (shipped, recipe):
+        cfg.pop("output_dir")
+    assert recipe == shipped and float(meta["train_wall_s"]) > 0

@@ -35,8 +35,19 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--prompts", type=Path, help="prompts.json (obj_id → prompt types) used instead of the dataset's")
     p.add_argument("--absent", action="store_true", help="ask for an object of the table that the image does not show")
     p.add_argument("--frames", type=int, default=25, help="images per scene, evenly spaced (default 25)")
+    p.add_argument("--pairs", type=Path, help="pair list (horyon pairs): localise both views of each pair together, "
+                   "as the pipeline does, and score both")
+    p.add_argument("--given-anchor-box", action="store_true", help="with --pairs: the anchor's box is given (the "
+                   "half-known case) and only the query is scored")
+    p.add_argument("--limit", type=int, help="with --pairs: the first N pairs only")
     p.add_argument("--min-visib", type=float, default=0.5)
     p.add_argument("--min-confidence", type=float, help="--crop self: peak probability below which nothing is found")
+    p.add_argument("--proposals", choices=("depth", "none"), help="--crop self: pick among depth proposals with the "
+                   "region scorer (default depth), or use the heat map alone")
+    p.add_argument("--scorer", help="--crop self: region-scorer checkpoint (default: the packaged one)")
+    p.add_argument("--min-region-confidence", type=float, help="--crop self: region probability below which nothing is found")
+    p.add_argument("--cross-view-weight", type=float, help="--crop self with --pairs: weight of the two views' appearance "
+                   "similarity in choosing their regions together (0 = each view alone)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: the speed target is one thread)")
     p.add_argument("--json", type=Path, help="write the summary, per-object figures and every record here")
 
@@ -64,23 +75,38 @@ def run(args: argparse.Namespace) -> int:
     prompts = Prompts.from_file(args.prompts) if args.prompts is not None else ds.prompt_table
     values: dict = {}
     if args.crop == "self":
-        values = {"checkpoint": args.localiser, "min_confidence": args.min_confidence}
+        values = {"checkpoint": args.localiser, "min_confidence": args.min_confidence, "proposals": args.proposals,
+                  "scorer": args.scorer, "min_region_confidence": args.min_region_confidence,
+                  "cross_view_weight": args.cross_view_weight}
     elif args.detector:
         values = {"detector": args.detector}
-    if args.crop != "self" and (args.localiser or args.min_confidence is not None):
-        raise HoryonInputError("--localiser and --min-confidence are used with --crop self")
+    self_only = (args.localiser, args.min_confidence, args.proposals, args.scorer, args.min_region_confidence, args.cross_view_weight)
+    if args.crop != "self" and any(v is not None for v in self_only):
+        raise HoryonInputError("--localiser, --min-confidence, --proposals, --scorer, --min-region-confidence and "
+                               "--cross-view-weight are used with --crop self")
     options = with_overrides(localiser_options_type(args.crop)(), {k: v for k, v in values.items() if v is not None}, "--crop " + args.crop)
     localiser = make_localiser(args.crop, options)
-    records = score_localiser(
-        localiser, ds, lambda obj: prompts.prompt_for(obj, args.prompt_type), frames=args.frames,
-        min_visib=args.min_visib, absent=args.absent,
-    )
+    prompt_for = lambda obj: prompts.prompt_for(obj, args.prompt_type)  # noqa: E731
+    if args.given_anchor_box and args.pairs is None:
+        raise HoryonInputError("--given-anchor-box needs --pairs")
+    if args.pairs is not None:
+        from horyon.data.pairs import read_pairs
+        from horyon.localise.scoring import score_pairs
+
+        if args.absent:
+            raise HoryonInputError("--absent scores single views; leave out --pairs")
+        pairs = read_pairs(args.pairs)[: args.limit]
+        records = score_pairs(localiser, ds, pairs, prompt_for, given_anchor=args.given_anchor_box)
+    else:
+        records = score_localiser(localiser, ds, prompt_for, frames=args.frames, min_visib=args.min_visib, absent=args.absent)
     if not records:
         print("no instances to score")
         return 1
     overall, objects = summarise(records), per_object(records)
     names = {o: (prompts.table.get(o, {}).get("name") or str(o)) for o in objects}
     what = "absent-object prompts" if args.absent else f"prompts {args.prompts or args.prompt_type}"
+    if args.pairs is not None:
+        what += f", pairs {args.pairs}" + (" (anchor box given: query views)" if args.given_anchor_box else " (both views)")
     print(f"{args.crop} localiser on {args.dataset} ({args.split}), {what}, {args.threads} thread(s)")
     print(_format("all", overall))
     for o, s in objects.items():
@@ -90,6 +116,7 @@ def run(args: argparse.Namespace) -> int:
             "dataset": str(args.dataset), "split": args.split, "crop": args.crop, "prompt_type": args.prompt_type,
             "prompts": None if args.prompts is None else str(args.prompts), "absent": args.absent,
             "frames": args.frames, "min_visib": args.min_visib, "threads": args.threads,
+            "pairs": None if args.pairs is None else str(args.pairs), "given_anchor_box": args.given_anchor_box,
             "summary": overall, "per_object": {str(o): {"name": names[o], **s} for o, s in objects.items()},
             "records": records_to_json(records),
         }

@@ -116,3 +116,40 @@ def per_object(records: list[LocalisationRecord], iou_threshold: float = 0.5) ->
 
 def records_to_json(records: list[LocalisationRecord]) -> list[dict]:
     return [asdict(r) for r in records]
+
+
+def score_pairs(
+    localiser: Callable, ds: Any, pairs: list[Any], prompt_for: Callable[[int], str], given_anchor: bool = False,
+) -> list[LocalisationRecord]:
+    """Records of localising both views of each pair together, as the pipeline does
+    (``localiser.localise_pair`` when it has one, else each view alone).
+
+    ``given_anchor``: the anchor's box (of its ``mask_visib``) is given and only the query is
+    recorded (the half-known case); otherwise both views are recorded. ``seconds`` is the pair's
+    time, split evenly over the views asked."""
+    from horyon.core.contracts import ViewHint
+
+    out = []
+    for pair in pairs:
+        views = ((pair.scene_a, pair.im_a, pair.inst_a), (pair.scene_q, pair.im_q, pair.inst_q))
+        frames = [ds.frame(s, im) for s, im, _ in views]
+        gt = [box_from_mask(ds.mask(s, im, inst)) for s, im, inst in views]
+        if any(b is None for b in gt):
+            continue
+        hints = (ViewHint(box_xywh=tuple(float(v) for v in gt[0])) if given_anchor else ViewHint(), ViewHint())
+        prompt = prompt_for(int(pair.obj_id))
+        t0 = time.perf_counter()
+        pair_fn = getattr(localiser, "localise_pair", None)
+        if pair_fn is not None:
+            results = pair_fn(frames[0], frames[1], prompt, *hints)
+        else:
+            results = tuple(localiser(f, prompt, h) for f, h in zip(frames, hints))
+        asked = [1] if given_anchor else [0, 1]
+        seconds = (time.perf_counter() - t0) / len(asked)
+        for k in asked:
+            (s, im, _), res = views[k], results[k]
+            returned = res.box_xywh is not None
+            out.append(LocalisationRecord(int(s), int(im), int(pair.obj_id), prompt,
+                                          box_iou_xywh(res.box_xywh, gt[k]) if returned else 0.0, returned,
+                                          float(res.score or 0.0), seconds))
+    return out

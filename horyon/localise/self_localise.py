@@ -1,5 +1,13 @@
 """``--crop self``: our own text-conditioned localiser finds the prompted object, no detector needed.
 
+With ``proposals="depth"`` (the default) and a view whose depth shows objects on a support plane:
+
+1. class-agnostic proposals from the depth (:mod:`horyon.localise.depth_proposals`);
+2. the region scorer (:class:`~horyon.model.region_scorer.RegionScorer`, shipped as
+   ``horyon-region-scorer.safetensors``) gives each proposal and "not here" a probability;
+3. below ``min_region_confidence`` the result is "not found"; otherwise the best proposal's box.
+
+Without such depth (no depth, no plane), or with ``proposals="none"``, the heat map decides.
 Steps, per view:
 
 1. the whole image, longer side resized to the model's input size S and the rest zero-padded
@@ -33,10 +41,24 @@ from horyon.localise.gdino import Detection, DetectionCache, image_digest
 from horyon.core.config import with_overrides
 from horyon.core.contracts import Localisation, ViewHint
 from horyon.localise.config import SelfLocaliserConfig
-from horyon.weights import default_localiser_path
+from horyon.weights import default_localiser_path, default_region_scorer_path
 from horyon.core.frame import RGBDFrame
 
 _LOADED: dict[tuple[str, float, str], Any] = {}
+PROPOSAL_MODES = ("depth", "none")
+
+
+def load_region_scorer(checkpoint: str | Path, device: str | torch.device = "cpu") -> Any:
+    """The region scorer of a checkpoint, loaded once per process."""
+    from horyon.model.region_scorer import RegionScorer
+
+    path = Path(checkpoint).expanduser()
+    if not path.is_file():
+        raise HoryonInputError(f"proposals='depth' needs a region-scorer checkpoint file; not found: {checkpoint}")
+    key = (str(path.resolve()), path.stat().st_mtime, "scorer:" + str(torch.device(device)))
+    if key not in _LOADED:
+        _LOADED[key] = RegionScorer.load(path, device=device)
+    return _LOADED[key]
 
 
 def load_localiser_model(checkpoint: str | Path, device: str | torch.device = "cpu") -> Any:
@@ -125,9 +147,13 @@ class SelfLocaliser:
         **overrides: Any,
     ) -> None:
         self.config = cfg = with_overrides(config or SelfLocaliserConfig(), overrides, "self localiser")
-        for name in ("min_confidence", "relative_threshold"):
+        for name in ("min_confidence", "relative_threshold", "min_region_confidence"):
             if not 0.0 < float(getattr(cfg, name)) < 1.0:
                 raise HoryonInputError(f"{name} must be in (0, 1), got {getattr(cfg, name)}")
+        if float(cfg.cross_view_weight) < 0:
+            raise HoryonInputError(f"cross_view_weight must be ≥ 0, got {cfg.cross_view_weight}")
+        if cfg.proposals not in PROPOSAL_MODES:
+            raise HoryonInputError(f"proposals must be one of {', '.join(PROPOSAL_MODES)}, got {cfg.proposals!r}")
         if model is not None and cfg.checkpoint is not None:
             raise HoryonInputError("SelfLocaliser: give a model or a checkpoint, not both")
         if model is None:
@@ -141,12 +167,23 @@ class SelfLocaliser:
         self.min_confidence = float(cfg.min_confidence)
         self.relative_threshold = float(cfg.relative_threshold)
         self.cache = DetectionCache(cache_dir)
-        self._fingerprint = model_fingerprint(self.model)
+        self.scorer = None
+        if cfg.proposals == "depth":
+            source = cfg.scorer or default_region_scorer_path()
+            if source is None:
+                raise HoryonInputError("proposals='depth' needs a region scorer (localiser.scorer=PATH): this install has none; "
+                                       "or use localiser.proposals=none")
+            self.scorer = load_region_scorer(source, device)
+        self.min_region_confidence = float(cfg.min_region_confidence)
+        self._fingerprint = model_fingerprint(self.model) + (model_fingerprint(self.scorer) if self.scorer is not None else "")
 
-    def cache_key(self, rgb: np.ndarray, prompt: str) -> str:
+    def cache_key(self, rgb: np.ndarray, prompt: str, depth_m: np.ndarray | None = None) -> str:
         fields = [image_digest(rgb), " ".join(prompt.split()), f"{self.min_confidence:.6g}", f"{self.relative_threshold:.6g}"]
+        if self.scorer is not None:
+            depth = b"" if depth_m is None else np.ascontiguousarray(depth_m, np.float32).tobytes()
+            fields += [hashlib.sha1(depth).hexdigest(), f"{self.min_region_confidence:.6g}"]
         fields.append(self._fingerprint)
-        return hashlib.sha1("\n".join(["self-v2", *fields]).encode()).hexdigest()[:24]
+        return hashlib.sha1("\n".join(["self-v3", *fields]).encode()).hexdigest()[:24]
 
     def _device(self) -> torch.device:
         try:
@@ -182,16 +219,54 @@ class SelfLocaliser:
             return Localisation(None, score=0.0, reason=f"{image_name}: the heat map's peak lies only in the padding")
         return Localisation(box, score=peak)
 
+    def scored_regions(self, frame: RGBDFrame, prompt: str) -> tuple[Any, np.ndarray, np.ndarray] | None:
+        """(depth proposals, their descriptors (P, D), probabilities (P + 1,) with "not here" last),
+        or None when the depth gives no proposals."""
+        from horyon.localise.depth_proposals import depth_proposals
+
+        props = depth_proposals(frame.depth_m, np.asarray(frame.intrinsics.K, np.float64))
+        if len(props) == 0:
+            return None
+        descriptors = self.scorer.descriptors(frame.rgb, props.labels, len(props))
+        return props, descriptors, self.scorer.probabilities(descriptors, prompt)
+
+    def _region_answer(self, frame: RGBDFrame, prompt: str, props: Any, probs: np.ndarray, choice: int | None = None) -> Localisation:
+        """The chosen (default: the most probable) proposal's box, or "not found" when no proposal
+        reaches ``min_region_confidence``."""
+        confidence = float(probs[:-1].max())
+        if confidence < self.min_region_confidence:
+            return Localisation(
+                None, score=confidence,
+                reason=(f"{frame.name}: {prompt!r} not found (best of {len(props)} depth proposals "
+                        f"{confidence:.2f} < {self.min_region_confidence:.2f}; not here {float(probs[-1]):.2f})"),
+            )
+        k = int(np.argmax(probs[:-1])) if choice is None else int(choice)
+        return Localisation(tuple(float(v) for v in props.boxes_xywh[k]), score=float(probs[k]))
+
+    def localise_regions(self, frame: RGBDFrame, prompt: str) -> Localisation | None:
+        """The region scorer's choice among the view's depth proposals, "not found" below
+        ``min_region_confidence``, or None when the depth gives no proposals."""
+        scored = self.scored_regions(frame, prompt)
+        return None if scored is None else self._region_answer(frame, prompt, scored[0], scored[2])
+
+    def localise_frame(self, frame: RGBDFrame, prompt: str) -> Localisation:
+        """:meth:`localise_regions` where the depth gives proposals, else :meth:`localise` (the heat map)."""
+        if self.scorer is not None:
+            result = self.localise_regions(frame, prompt)
+            if result is not None:
+                return result
+        return self.localise(frame.rgb, prompt, frame.name)
+
     def __call__(self, frame: RGBDFrame, prompt: str, hint: ViewHint) -> Localisation:
-        """The view's own box when the caller gives one (a user's click), else :meth:`localise` (cached)."""
+        """The view's own box when the caller gives one (a user's click), else :meth:`localise_frame` (cached)."""
         if hint.box_xywh is not None:
             return Localisation(tuple(float(v) for v in hint.box_xywh), score=1.0)
-        key = self.cache_key(frame.rgb, prompt)
+        key = self.cache_key(frame.rgb, prompt, frame.depth_m)
         cached = self.cache.get(key)
         if cached is not None:
             dets, reason = cached
             return Localisation(dets[0].box_xywh, dets[0].score) if dets else Localisation(None, 0.0, reason)
-        result = self.localise(frame.rgb, prompt, frame.name)
+        result = self.localise_frame(frame, prompt)
         dets = []
         if result.box_xywh is not None:
             x, y, w, h = result.box_xywh
@@ -207,6 +282,58 @@ class SelfLocaliser:
             prompt=prompt,
             min_confidence=self.min_confidence,
             relative_threshold=self.relative_threshold,
+            proposals=self.config.proposals,
+            min_region_confidence=self.min_region_confidence,
             model=self._fingerprint,
         )
         return Localisation(dets[0].box_xywh, dets[0].score) if dets else result
+
+    def _reference_descriptor(self, frame: RGBDFrame, box_xywh: tuple, scored: tuple | None) -> np.ndarray:
+        """(1, D) descriptor of the object under a given box: the depth proposal that best fills the
+        box (IoU ≥ 0.3), else the box's own pixels."""
+        from horyon.localise.scoring import box_iou_xywh
+
+        if scored is not None:
+            props, descriptors, _ = scored
+            ious = [box_iou_xywh(b, box_xywh) for b in props.boxes_xywh]
+            if max(ious) >= 0.3:
+                return descriptors[int(np.argmax(ious))][None]
+        x, y, w, h = (int(round(v)) for v in box_xywh)
+        labels = np.zeros(frame.depth_m.shape, np.int32)
+        labels[max(y, 0):max(y + h, 0), max(x, 0):max(x + w, 0)] = 1
+        if not labels.any():
+            raise HoryonInputError(f"{frame.name}: the given box {box_xywh} lies outside the image")
+        return self.scorer.descriptors(frame.rgb, labels, 1)
+
+    def localise_pair(
+        self, anchor: RGBDFrame, query: RGBDFrame, prompt: str, anchor_hint: ViewHint, query_hint: ViewHint
+    ) -> tuple[Localisation, Localisation]:
+        """Both views at once (:mod:`horyon.localise.cross_view`): with no box, the two regions are
+        chosen together; with one view's box (the half-known case), the other view's region is
+        chosen with that box's appearance as reference. A view is "not found" by the same rule as
+        alone. Without region scoring, or without proposals in a view, each view is localised alone."""
+        from horyon.localise.cross_view import appearance_similarity, joint_choice, reference_choice
+
+        frames, hints = (anchor, query), (anchor_hint, query_hint)
+        weight = float(self.config.cross_view_weight)
+        if self.scorer is None or weight <= 0 or all(h.box_xywh is not None for h in hints):
+            return self(anchor, prompt, anchor_hint), self(query, prompt, query_hint)
+        scored = [self.scored_regions(f, prompt) for f in frames]
+        given = [h.box_xywh is not None for h in hints]
+        if any(given):
+            k = given.index(True)
+            u = 1 - k
+            if scored[u] is None:
+                return self(anchor, prompt, anchor_hint), self(query, prompt, query_hint)
+            reference = self._reference_descriptor(frames[k], hints[k].box_xywh, scored[k])
+            props, descriptors, probs = scored[u]
+            j = reference_choice(probs[:-1], appearance_similarity(reference, descriptors)[0], weight)
+            out = [None, None]
+            out[k] = self(frames[k], prompt, hints[k])
+            out[u] = self._region_answer(frames[u], prompt, props, probs, j)
+            return out[0], out[1]
+        if scored[0] is None or scored[1] is None:
+            return self(anchor, prompt, anchor_hint), self(query, prompt, query_hint)
+        (props_a, d_a, p_a), (props_q, d_q, p_q) = scored
+        i, j = joint_choice(p_a[:-1], p_q[:-1], appearance_similarity(d_a, d_q), weight)
+        return self._region_answer(anchor, prompt, props_a, p_a, i), self._region_answer(query, prompt, props_q, p_q, j)

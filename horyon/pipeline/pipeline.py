@@ -176,8 +176,12 @@ class PoseEstimator:
 
         with _timed(timings, "localise"):
             localiser = self.localiser(crop_mode)
-            loc_a = self._localise(localiser, anchor, prompt, hint_a, "anchor")
-            loc_q = self._localise(localiser, query, prompt, hint_q, "query")
+            pair = getattr(localiser, "localise_pair", None)
+            if pair is not None:  # a localiser that chooses both views' regions together
+                loc_a, loc_q = pair(anchor, query, prompt, hint_a, hint_q)
+            else:
+                loc_a = self._localise(localiser, anchor, prompt, hint_a, "anchor")
+                loc_q = self._localise(localiser, query, prompt, hint_q, "query")
         for loc, role in ((loc_a, "anchor"), (loc_q, "query")):
             if loc.box_xywh is None:
                 return PoseEstimate.failure(f"{role}: {loc.reason or 'the object was not found'}", timings_s=timings)

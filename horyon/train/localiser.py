@@ -49,6 +49,7 @@ class LocaliserTrainConfig:
     save_every: int = 250
     seed: int = 0
     threads: int = 0  # torch threads (0 = torch's default)
+    camera_look: float = 0.0  # share of training views under a random camera look (horyon.synth.camera_look)
     mix: SampleMix = field(default_factory=SampleMix)
     model: LocaliserConfig = field(default_factory=LocaliserConfig)
 
@@ -133,7 +134,8 @@ def cached_views(path: Path, cfg: LocaliserTrainConfig, model: LocaliserModel, p
         prompts = {int(k): dict(v) for k, v in d["prompts"].items()}
         return EncodedViews(*(d[k] for k in MAP_KEYS), targets, prompts)
     with torch.no_grad():
-        views = encode_views([Path(p) for p in cfg.data], cfg.split, model, progress=progress)
+        views = encode_views([Path(p) for p in cfg.data], cfg.split, model, progress=progress,
+                             camera_look=cfg.camera_look, seed=cfg.seed)
     buf = io.BytesIO()
     torch.save({
         **{k: getattr(views, k) for k in MAP_KEYS},

@@ -76,10 +76,19 @@ def _view_list(root: Path, split: str) -> tuple[list[tuple], dict[int, dict[str,
 
 def encode_views(
     roots: list[Path], split: str, model: LocaliserModel, batch_size: int = 16, max_views: int | None = None,
-    progress: bool = True,
+    progress: bool = True, camera_look: float = 0.0, seed: int = 0,
 ) -> EncodedViews:
-    """Encode every view of the datasets in ``roots`` (their obj ids must not collide)."""
+    """Encode every view of the datasets in ``roots`` (their obj ids must not collide).
+
+    ``camera_look``: the share of views shown under a random camera look
+    (:func:`~horyon.synth.camera_look.apply_camera_look`), drawn per view from ``(seed, index)``.
+    """
     import cv2
+
+    from horyon.synth.camera_look import apply_camera_look
+
+    if not 0.0 <= camera_look <= 1.0:
+        raise HoryonInputError(f"camera_look must be in [0, 1], got {camera_look}")
 
     views, prompts = [], {}
     for root in roots:
@@ -100,8 +109,11 @@ def encode_views(
     for start in range(0, len(views), batch_size):
         chunk = views[start : start + batch_size]
         images = []
-        for ds, s, im in chunk:
+        for offset, (ds, s, im) in enumerate(chunk):
             rgb = cv2.cvtColor(cv2.imread(str(ds.rgb_path(s, im)), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+            rng = np.random.default_rng([seed, start + offset])
+            if camera_look > 0.0 and rng.random() < camera_look:
+                rgb = apply_camera_look(rgb, rng)
             images.append(whole_image(rgb, S))
             insts = ds.instances(s, im)
             heat = [heat_target(ds.mask(s, im, i.inst) > 0, M) for i in insts]

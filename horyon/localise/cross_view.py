@@ -1,0 +1,43 @@
+"""Cross-view choice: the prompted object appears in both views, so pick its two regions together.
+
+Each view's region scorer gives probabilities ``p`` over its proposals. With descriptors ``d``
+(:func:`~horyon.model.region_scorer.region_descriptors`), two regions look alike when their
+descriptors (colour names, RGB statistics, pooled CNN features; area and aspect left out, since
+they change with the viewpoint) have a high cosine. The pair chosen maximises
+
+    log p_a(i) + log p_q(j) + w · cos(d_a(i), d_q(j)),
+
+and with one view's region known (the user's box: the half-known case) only j is chosen, with
+the known region's descriptor as reference. ``w = 0`` is the independent per-view choice.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def appearance(descriptors: np.ndarray) -> np.ndarray:
+    """(P, D) descriptors → (P, D − 2) unit vectors without the area and aspect columns."""
+    x = np.asarray(descriptors, np.float64)[:, :-2]
+    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
+
+
+def appearance_similarity(descriptors_a: np.ndarray, descriptors_q: np.ndarray) -> np.ndarray:
+    """(Pa, Pq) cosine similarity of the regions' appearance."""
+    return appearance(descriptors_a) @ appearance(descriptors_q).T
+
+
+def _log(p: np.ndarray) -> np.ndarray:
+    return np.log(np.maximum(np.asarray(p, np.float64), 1e-12))
+
+
+def joint_choice(p_a: np.ndarray, p_q: np.ndarray, similarity: np.ndarray, weight: float) -> tuple[int, int]:
+    """(i, j) maximising the pair score of the module doc; ``p_*`` exclude "not here"."""
+    score = _log(p_a)[:, None] + _log(p_q)[None, :] + weight * similarity
+    i, j = np.unravel_index(int(np.argmax(score)), score.shape)
+    return int(i), int(j)
+
+
+def reference_choice(p: np.ndarray, similarity_to_reference: np.ndarray, weight: float) -> int:
+    """j maximising ``log p(j) + w · cos(reference, d(j))``."""
+    return int(np.argmax(_log(p) + weight * np.asarray(similarity_to_reference, np.float64)))

@@ -1,0 +1,206 @@
+"""The region scorer: which of a view's proposals (if any) the prompt describes.
+
+Given class-agnostic proposals (:mod:`horyon.localise.depth_proposals`) it scores each region
+against the prompt, and adds one "not here" option:
+
+1. a descriptor per region (:func:`region_descriptors`): the share of each of the basic colour
+   names among its pixels (:func:`horyon.synth.colors.pixel_colour_names`, at full resolution),
+   their mean and spread of RGB, the frozen EfficientNet-Lite0 features averaged over the region
+   at the strides in ``cnn_strides`` (the whole image seen at ``image_size``), and the region's
+   log area share and log aspect ratio;
+2. the prompt: MiniLM-L6 token features, mean-pooled;
+3. region r and text t are embedded (two MLPs) and a third MLP scores ``[r ⊙ t, r, t]``;
+   the "not here" logit is an MLP of t alone (a learned constant instead scored lower on
+   synthetic validation and no better on lmo-s2: docs/MODEL_CARD.md);
+4. a softmax over the regions and "not here": the best region's probability is the confidence.
+
+Pooling over an exact region keeps the evidence of small objects, which a stride-16 heat map
+blurs into its neighbours, and choosing among a handful of regions is an easier task than
+drawing a mask. Output: logits (B, P + 1), the last column "not here".
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from horyon.errors import HoryonInputError
+from horyon.geometry.crop import full_crop
+from horyon.synth.colors import COLOUR_NAMES, pixel_colour_names
+
+CHECKPOINT_FORMAT = "horyon-region-scorer-v1"
+_CNN_CHANNELS = {4: 24, 8: 40, 16: 112}  # EfficientNet-Lite0's widths at its strides
+
+
+@dataclass
+class RegionScorerConfig:
+    """Architecture of the region scorer. ``image_size``: the padded square the encoder sees (a
+    multiple of 32); ``cnn_strides``: which encoder maps are pooled into the descriptor."""
+
+    image_size: int = 320
+    cnn_strides: tuple[int, ...] = (8,)
+    hidden: int = 128
+    max_text_tokens: int = 32
+
+    def __post_init__(self) -> None:
+        if self.image_size <= 0 or self.image_size % 32:
+            raise HoryonInputError(f"RegionScorerConfig.image_size must be a positive multiple of 32, got {self.image_size}")
+        self.cnn_strides = tuple(int(s) for s in self.cnn_strides)
+        bad = [s for s in self.cnn_strides if s not in _CNN_CHANNELS]
+        if bad:
+            raise HoryonInputError(f"RegionScorerConfig.cnn_strides: {bad} not among {sorted(_CNN_CHANNELS)}")
+
+    @property
+    def descriptor_dim(self) -> int:
+        return len(COLOUR_NAMES) + 6 + sum(_CNN_CHANNELS[s] for s in self.cnn_strides) + 2
+
+    def to_dict(self) -> dict[str, Any]:
+        from horyon.core.config import to_dict
+
+        return to_dict(self)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "RegionScorerConfig":
+        from horyon.core.config import from_dict
+
+        return from_dict(cls, data, "RegionScorerConfig")
+
+
+def _per_label_mean(labels: np.ndarray, values: np.ndarray, n: int) -> np.ndarray:
+    """(n, C) mean of ``values`` (N, C) per label 1…n (label 0 is left out)."""
+    count = np.maximum(np.bincount(labels, minlength=n + 1)[1:], 1).astype(np.float64)
+    sums = np.stack([np.bincount(labels, values[:, c], minlength=n + 1)[1:] for c in range(values.shape[1])], 1)
+    return sums / count[:, None]
+
+
+def region_descriptors(
+    rgb: np.ndarray, labels: np.ndarray, n: int, cnn_maps: dict[int, torch.Tensor], image_size: int
+) -> np.ndarray:
+    """(n, D) float32 descriptors (module doc, step 1) of the regions 1…n of ``labels`` (H, W) int.
+
+    ``rgb`` (H, W, 3) uint8; ``cnn_maps[s]`` (C, S/s, S/s) encoder features of the whole image
+    seen at ``image_size`` S (:func:`~horyon.geometry.crop.full_crop`), for each pooled stride."""
+    H, W = labels.shape
+    if rgb.shape[:2] != (H, W):
+        raise HoryonInputError(f"region descriptors: image {rgb.shape[:2]} and labels {labels.shape} differ in size")
+    lab = labels.reshape(-1).astype(np.int64)
+    inside = lab > 0
+    lab_in = lab[inside]
+    pixels = rgb.reshape(-1, 3)[inside]
+    names = np.eye(len(COLOUR_NAMES))[pixel_colour_names(pixels)]
+    x = pixels.astype(np.float64) / 255.0
+    mean = _per_label_mean(lab_in, x, n)
+    std = np.sqrt(np.maximum(_per_label_mean(lab_in, x * x, n) - mean * mean, 0.0))
+    parts = [_per_label_mean(lab_in, names, n), mean - 0.5, std]
+    crop = full_crop((W, H), image_size)
+    ys, xs = np.divmod(np.nonzero(inside)[0], W)
+    uv = crop.full_to_crop(np.stack([xs + 0.5, ys + 0.5], 1))
+    for s in sorted(cnn_maps):
+        fmap = cnn_maps[s].detach().float().cpu().numpy()
+        g = fmap.shape[-1]
+        cx, cy = (np.clip(uv // s, 0, g - 1).astype(np.int64)).T
+        parts.append(_per_label_mean(lab_in, fmap[:, cy, cx].T.astype(np.float64), n))
+    area = np.maximum(np.bincount(lab_in, minlength=n + 1)[1:], 1) / float(H * W)
+    rows, cols = np.nonzero(labels > 0)
+    lab_rc = labels[rows, cols]
+    extent = np.zeros((n, 2))
+    for axis, coord in enumerate((cols, rows)):
+        hi = np.full(n + 1, -1.0)
+        lo = np.full(n + 1, np.inf)
+        np.maximum.at(hi, lab_rc, coord)
+        np.minimum.at(lo, lab_rc, coord)
+        extent[:, axis] = np.maximum(hi[1:] - lo[1:] + 1, 1)
+    parts.append(np.stack([np.log(area) / 5.0, np.log(extent[:, 0] / extent[:, 1])], 1))
+    return np.concatenate(parts, 1).astype(np.float32)
+
+
+class RegionScorerHead(nn.Module):
+    """The trainable part: ``forward(regions (B, P, D), valid (B, P) bool, text (B, T)) -> (B, P + 1)``."""
+
+    def __init__(self, config: RegionScorerConfig, text_dim: int) -> None:
+        super().__init__()
+        h = config.hidden
+        self.region = nn.Sequential(nn.Linear(config.descriptor_dim, h), nn.GELU(), nn.Linear(h, h))
+        self.text = nn.Sequential(nn.Linear(text_dim, h), nn.GELU(), nn.Linear(h, h))
+        self.score = nn.Sequential(nn.Linear(3 * h, h), nn.GELU(), nn.Linear(h, 1))
+        self.absent = nn.Sequential(nn.Linear(h, h), nn.GELU(), nn.Linear(h, 1))
+
+    def forward(self, regions: torch.Tensor, valid: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+        r = self.region(regions)
+        t = self.text(text)
+        tr = t[:, None].expand_as(r)
+        z = self.score(torch.cat([r * tr, r, tr], -1))[..., 0].masked_fill(~valid, -1e4)
+        return torch.cat([z, self.absent(t)], 1)
+
+
+class RegionScorer(nn.Module):
+    """The head with the frozen encoders it needs; :meth:`probabilities` scores one view's regions."""
+
+    def __init__(self, config: RegionScorerConfig, encoder: nn.Module | None = None) -> None:
+        super().__init__()
+        self.config = config
+        if encoder is None:
+            from horyon.model.config import HoryonConfig
+            from horyon.model.encoders import build_encoder
+
+            encoder = build_encoder(HoryonConfig(family="lite", crop_size=config.image_size, max_text_tokens=config.max_text_tokens))
+        self.encoder = encoder
+        self.head = RegionScorerHead(config, int(encoder.text_dim))
+
+    @torch.no_grad()
+    def sentence(self, prompts: list[str]) -> torch.Tensor:
+        """(B, T) mean-pooled MiniLM token features of the prompts."""
+        text, mask = self.encoder.text_encoder(list(prompts))
+        m = mask.to(text.dtype)[..., None]
+        return (text * m).sum(1) / m.sum(1).clamp_min(1.0)
+
+    @torch.no_grad()
+    def cnn_maps(self, rgb: np.ndarray) -> dict[int, torch.Tensor]:
+        """{stride: (C, S/s, S/s)} encoder features of the whole image (longer side S, zero-padded)."""
+        if not self.config.cnn_strides:
+            return {}
+        H, W = rgb.shape[:2]
+        crop = full_crop((W, H), self.config.image_size)
+        image = torch.from_numpy(np.ascontiguousarray(crop.apply(rgb, "area"))).permute(2, 0, 1)[None].float().div(255.0)
+        maps = self.encoder.vision.features(image, max_stride=max(self.config.cnn_strides))
+        return {s: maps[s][0] for s in self.config.cnn_strides}
+
+    def descriptors(self, rgb: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:
+        return region_descriptors(rgb, labels, n, self.cnn_maps(rgb), self.config.image_size)
+
+    @torch.no_grad()
+    def probabilities(self, descriptors: np.ndarray, prompt: str) -> np.ndarray:
+        """(P + 1,) softmax over the P regions and "not here" (last)."""
+        d = torch.from_numpy(np.asarray(descriptors, np.float32))[None]
+        logits = self.head.eval()(d, torch.ones(d.shape[:2], dtype=torch.bool), self.sentence([prompt]))
+        return torch.softmax(logits[0], 0).numpy()
+
+    def save(self, path: str | Path, overwrite: bool = False, metadata: dict[str, str] | None = None) -> Path:
+        """The head's weights as safetensors, the config (JSON) in the metadata; atomic, no silent overwrite."""
+        from horyon.model.horyon import write_head
+
+        meta = {"format": CHECKPOINT_FORMAT, "region_scorer_config": json.dumps(self.config.to_dict())}
+        return write_head(path, self.head, {**meta, **(metadata or {})}, overwrite)
+
+    @classmethod
+    def load(cls, path: str | Path, device: str | torch.device = "cpu", encoder: nn.Module | None = None) -> "RegionScorer":
+        from horyon.model.horyon import load_head_state, read_head
+
+        state, meta = read_head(path)
+        if meta.get("format") != CHECKPOINT_FORMAT:
+            raise HoryonInputError(f"{path} is not a horyon region-scorer checkpoint (format {meta.get('format')!r})")
+        config = RegionScorerConfig.from_dict(json.loads(meta["region_scorer_config"]))
+        return load_head_state(cls(config, encoder=encoder), state, path, "region-scorer checkpoint").to(device).eval()
+
+
+def scorer_loss(logits: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """Cross-entropy over regions + "not here"; ``target`` (B,) region index, or −1 for "not here"."""
+    absent = torch.full_like(target, logits.shape[1] - 1)
+    return F.cross_entropy(logits, torch.where(target < 0, absent, target))

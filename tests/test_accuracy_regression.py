@@ -1,0 +1,41 @@
+"""The shipped default method keeps its accuracy on fixed pairs: the run fails when AR drops below a floor.
+
+Floors are the measured scores less a margin (registration is seeded, so reruns are identical;
+the margin absorbs small numeric differences between machines):
+
+* the demo sample's 2 pairs (synthetic, shipped, never skips): AR 83.0, ADD(S) 100 → floor 70 / 100;
+* 40 fixed lmo-s2 pairs (``tests/data/lmo_s2_regression_pairs.csv``, the first 40 of the table's
+  500): AR 63.1 (XFeat† 56.3 on the same pairs) → floor 58.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from horyon.cli.demo import DEMO_SPLIT, demo_data_dir
+from horyon.evaluate.runner import EvalOptions, run_evaluation
+from horyon.pipeline.registry import DEFAULT_METHOD
+
+LMO_PAIRS = Path(__file__).parent / "data" / "lmo_s2_regression_pairs.csv"
+
+
+def test_default_method_on_the_demo_pairs(tmp_path: Path) -> None:
+    root = demo_data_dir()
+    result = run_evaluation(EvalOptions(
+        dataset=root, pairs=root / "pairs.csv", out=tmp_path / "run", method=DEFAULT_METHOD, split=DEMO_SPLIT,
+        models="models", progress=False,
+    ))
+    assert result["n_failed"] == 0
+    assert result["AR"] >= 70.0, f"demo pairs AR {result['AR']:.1f} < floor 70 (was 83.0)"
+    assert result["ADD"] == 100.0
+
+
+@pytest.mark.slow
+def test_default_method_on_fixed_lmo_pairs(tmp_path: Path, lmo_s2_root: Path) -> None:
+    result = run_evaluation(EvalOptions(
+        dataset=lmo_s2_root, pairs=LMO_PAIRS, out=tmp_path / "run", method=DEFAULT_METHOD, progress=False,
+    ))
+    assert result["n_pairs"] == 40
+    assert result["AR"] >= 58.0, f"lmo-s2 regression pairs AR {result['AR']:.1f} < floor 58 (was 63.1)"

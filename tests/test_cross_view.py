@@ -1,0 +1,84 @@
+"""Choosing the object's regions in both views together, and the half-known case (one box given)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from horyon.localise.cross_view import appearance, appearance_similarity, joint_choice, reference_choice
+
+
+def test_appearance_leaves_out_area_and_aspect():
+    d = np.array([[1.0, 0.0, 5.0, 9.0], [1.0, 0.0, -3.0, 0.1]])
+    assert np.allclose(appearance(d), [[1.0, 0.0], [1.0, 0.0]])
+    assert np.allclose(appearance_similarity(d, d), 1.0)
+
+
+def test_joint_choice_prefers_the_pair_that_looks_alike():
+    p_a = np.array([0.5, 0.45])  # view A alone would take region 0
+    p_q = np.array([0.1, 0.9])
+    sim = np.array([[0.0, 0.1], [0.2, 1.0]])  # A's region 1 looks like Q's region 1
+    assert joint_choice(p_a, p_q, sim, 0.0) == (0, 1)
+    assert joint_choice(p_a, p_q, sim, 10.0) == (1, 1)
+
+
+def test_reference_choice_weighs_text_against_appearance():
+    p = np.array([0.6, 0.3])
+    sim = np.array([0.1, 0.9])
+    assert reference_choice(p, sim, 0.0) == 0 and reference_choice(p, sim, 10.0) == 1
+
+
+@pytest.fixture(scope="module")
+def two_views():
+    """Two views of one synthetic layout: a red and a blue can of the same shape, no other object,
+    both cans inside both images (the first such layout of seeds 0, 1, ...)."""
+
+    def inside(box, W, H):
+        return box is not None and box[0] > 2 and box[1] > 2 and box[0] + box[2] < W - 3 and box[1] + box[3] < H - 3
+
+    for seed in range(50):
+        views = _views(seed)
+        if all(inside(b, f.width, f.height) for f, boxes in views for b in boxes):
+            return views
+    pytest.skip("no layout with both cans inside both views")
+
+
+def _views(seed):
+    from horyon.core.frame import Intrinsics, RGBDFrame
+    from horyon.geometry.crop import box_from_mask
+    from horyon.synth import catalog, shapes, textures
+    from horyon.synth.catalog import SynthObject
+    from horyon.synth.scene import SceneConfig, render_view, sample_camera, sample_layout
+
+    rng = np.random.default_rng(seed)
+    cans = [SynthObject(k + 1, "can", "cylindrical", "metal", "solid",
+                        catalog.to_mesh(shapes.can(34.0, 115.0), textures.solid(np.array(c)), f"can{k}"))
+            for k, c in enumerate(((200, 30, 30), (30, 70, 200)))]
+    cfg = SceneConfig(distractors=(0, 0), distance_mm=(500.0, 700.0), elevation_deg=(35.0, 60.0))
+    layout = sample_layout(cans, rng, cfg)
+    K = cfg.K
+    out = []
+    for _ in range(2):
+        v = render_view(layout, sample_camera(layout, rng, cfg), cfg, rng)
+        H, W = v.rgb.shape[:2]
+        frame = RGBDFrame(v.rgb, v.depth_mm / 1000.0, Intrinsics(K[0, 0], K[1, 1], K[0, 2], K[1, 2], W, H))
+        out.append((frame, [box_from_mask(m) for m in v.masks_visib]))
+    return out
+
+
+def test_half_known_query_follows_the_anchor_box(two_views):
+    from horyon.core.contracts import ViewHint
+    from horyon.localise.scoring import box_iou_xywh
+    from horyon.localise.self_localise import SelfLocaliser
+    from horyon.weights import default_region_scorer_path
+
+    if default_region_scorer_path() is None:
+        pytest.skip("no packaged region scorer in this install")
+    (fa, boxes_a), (fq, boxes_q) = two_views
+    loc = SelfLocaliser(min_region_confidence=1e-6)  # the choice between the cans, not "not found"
+    for k in (0, 1):
+        anchor, query = loc.localise_pair(fa, fq, "metal can", ViewHint(box_xywh=boxes_a[k]), ViewHint())
+        assert anchor.box_xywh == tuple(float(v) for v in boxes_a[k])  # the given box is kept
+        assert box_iou_xywh(query.box_xywh, boxes_q[k]) >= 0.5, k  # "metal can" fits both: the box decides
+    a, q = loc.localise_pair(fa, fq, "blue metal can", ViewHint(), ViewHint())
+    assert box_iou_xywh(a.box_xywh, boxes_a[1]) >= 0.5 and box_iou_xywh(q.box_xywh, boxes_q[1]) >= 0.5

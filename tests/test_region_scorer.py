@@ -1,0 +1,85 @@
+"""The region scorer: descriptors, a tiny-config training step, checkpoints, and its recipe plumbing."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from horyon.errors import HoryonInputError
+from horyon.model.region_scorer import RegionScorer, RegionScorerConfig, region_descriptors, scorer_loss
+from horyon.synth.colors import COLOUR_NAMES
+from horyon.train.region_scorer import matched_regions
+
+TINY = dict(image_size=64, cnn_strides=(8,), hidden=16)
+
+
+def two_patch_image():
+    rgb = np.full((48, 64, 3), 90, np.uint8)
+    labels = np.zeros((48, 64), np.int32)
+    rgb[8:24, 4:20] = (220, 30, 30)
+    labels[8:24, 4:20] = 1
+    rgb[20:44, 36:60] = (30, 60, 210)
+    labels[20:44, 36:60] = 2
+    return rgb, labels
+
+
+def test_descriptors_name_each_region_s_colour():
+    rgb, labels = two_patch_image()
+    maps = {8: torch.randn(40, 8, 8)}
+    d = region_descriptors(rgb, labels, 2, maps, 64)
+    assert d.shape == (2, RegionScorerConfig(**TINY).descriptor_dim) and d.dtype == np.float32
+    names = list(COLOUR_NAMES)
+    assert d[0, names.index("red")] == 1.0 and d[1, names.index("blue")] == 1.0
+    assert np.isclose(np.exp(d[1, -2] * 5.0), 24 * 24 / (48 * 64))  # log area share
+    assert np.isclose(d[0, -1], 0.0)  # square: log aspect 0
+    with pytest.raises(HoryonInputError, match="differ in size"):
+        region_descriptors(rgb[:10], labels, 2, maps, 64)
+
+
+def test_config_checks_and_round_trip():
+    cfg = RegionScorerConfig(**TINY)
+    assert RegionScorerConfig.from_dict(cfg.to_dict()) == cfg
+    with pytest.raises(HoryonInputError, match="cnn_strides"):
+        RegionScorerConfig(cnn_strides=(32,))
+    with pytest.raises(HoryonInputError, match="multiple of 32"):
+        RegionScorerConfig(image_size=100)
+
+
+def test_regions_are_matched_to_masks_by_iou():
+    _, labels = two_patch_image()
+    red = labels == 1
+    half = np.zeros_like(red)
+    half[8:24, 4:10] = True  # covers under half of region 1
+    assert matched_regions(labels, 2, [labels == 2, red, half, np.zeros_like(red)], 0.5) == [1, 0, -1, -1]
+    assert matched_regions(np.zeros_like(labels), 0, [red], 0.5) == [-1]
+
+
+def test_tiny_training_step_learns_colour_words(tmp_path):
+    torch.manual_seed(0)
+    scorer = RegionScorer(RegionScorerConfig(**TINY))
+    rgb, labels = two_patch_image()
+    d = torch.from_numpy(scorer.descriptors(rgb, labels, 2))[None].repeat(3, 1, 1)
+    valid = torch.ones(3, 2, dtype=torch.bool)
+    text = scorer.sentence(["red box", "blue box", "yellow duck"])
+    target = torch.tensor([0, 1, -1])  # the last prompt: "not here"
+    opt = torch.optim.Adam(scorer.head.parameters(), lr=1e-2)
+    losses = []
+    for _ in range(40):
+        loss = scorer_loss(scorer.head(d, valid, text), target)
+        opt.zero_grad()
+        loss.backward()
+        opt.step()
+        losses.append(loss.item())
+    assert losses[-1] < 0.3 * losses[0]
+    probs = scorer.probabilities(d[0].numpy(), "blue box")
+    assert probs.shape == (3,) and np.isclose(probs.sum(), 1.0) and int(np.argmax(probs)) == 1
+    path = scorer.save(tmp_path / "tiny.safetensors")
+    again = RegionScorer.load(path)
+    assert np.allclose(again.probabilities(d[0].numpy(), "blue box"), probs, atol=1e-5)
+    with pytest.raises(HoryonInputError, match="exists"):
+        scorer.save(path)
+    with pytest.raises(HoryonInputError, match="not a horyon region-scorer"):
+        from horyon.weights import default_localiser_path
+
+        RegionScorer.load(default_localiser_path())
