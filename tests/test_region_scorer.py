@@ -83,3 +83,26 @@ def test_tiny_training_step_learns_colour_words(tmp_path):
         from horyon.weights import default_localiser_path
 
         RegionScorer.load(default_localiser_path())
+
+
+def test_training_run_writes_resumes_and_refuses(tmp_path):
+    """`horyon train-region-scorer` on the shipped demo scenes: a checkpoint, a cached descriptor file,
+    resume of the same recipe, and clear refusals."""
+    from horyon.cli.demo import DEMO_SPLIT, demo_data_dir
+    from horyon.train.region_scorer import load_region_scorer_config, train_region_scorer
+
+    out = tmp_path / "run"
+    base = [f"data=[{demo_data_dir()}]", f"split={DEMO_SPLIT}", f"output_dir={out}", "steps=4", "batch_size=4",
+            "save_every=2", "model.hidden=16", "model.image_size=64"]
+    cfg = load_region_scorer_config(None, base)
+    result = train_region_scorer(cfg, progress=False)
+    assert result.steps == 4 and result.checkpoint.is_file() and (out / "regions.pt").is_file()
+    assert RegionScorer.load(result.checkpoint).config.hidden == 16
+    with pytest.raises(HoryonInputError, match="not empty"):
+        train_region_scorer(cfg, progress=False)
+    again = train_region_scorer(cfg, resume=True, progress=False)  # already at its last step
+    assert again.steps == 4
+    with pytest.raises(HoryonInputError, match="another recipe"):
+        train_region_scorer(load_region_scorer_config(None, base + ["lr=0.01"]), resume=True, progress=False)
+    with pytest.raises(HoryonInputError, match="at least one training dataset"):
+        load_region_scorer_config(None, ["steps=3"])

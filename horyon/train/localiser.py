@@ -27,6 +27,7 @@ from tqdm import tqdm
 from horyon.errors import HoryonInputError
 from horyon.io.images import atomic_write_bytes, atomic_write_text
 from horyon.model.localiser import LocaliserConfig, LocaliserModel
+from horyon.train.run_state import load_state, prepare_run_dir, save_state
 from horyon.train.localiser_data import EncodedViews, SampleMix, TextCache, collate, draw_samples, encode_views
 
 
@@ -107,21 +108,6 @@ def _lr_at(cfg: LocaliserTrainConfig, step: int) -> float:
     return warm * (cfg.min_lr + (cfg.lr - cfg.min_lr) * cos)
 
 
-def _prepare_dir(out: Path, cfg: LocaliserTrainConfig, resume: bool) -> None:
-    config_path = out / "config.json"
-    if resume:
-        if not (out / "state.pt").is_file():
-            raise HoryonInputError(f"--resume: {out} holds no state.pt to continue from")
-        stored = json.loads(config_path.read_text())
-        if stored != json.loads(json.dumps(cfg.to_dict())):
-            raise HoryonInputError(f"--resume: {config_path} holds another recipe; start a new output_dir")
-        return
-    if out.exists() and any(out.iterdir()):
-        raise HoryonInputError(f"output_dir {out} is not empty: choose a new one, or pass --resume to continue")
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(config_path, json.dumps(cfg.to_dict(), indent=2) + "\n")
-
-
 def cached_views(path: Path, cfg: LocaliserTrainConfig, model: LocaliserModel, progress: bool) -> EncodedViews:
     """The encoded training views, from ``path`` when an earlier start of this run wrote it."""
     import io
@@ -166,7 +152,7 @@ def train_localiser(cfg: LocaliserTrainConfig, resume: bool = False, progress: b
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     out = Path(cfg.output_dir)
-    _prepare_dir(out, cfg, resume)
+    prepare_run_dir(out, cfg.to_dict(), resume)
     t_start = time.perf_counter()
     torch.manual_seed(cfg.seed)
     model = LocaliserModel(cfg.model)
@@ -176,20 +162,12 @@ def train_localiser(cfg: LocaliserTrainConfig, resume: bool = False, progress: b
     opt = torch.optim.AdamW(head.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, history, wall_before = 0, [], 0.0
     if resume:
-        state = torch.load(out / "state.pt", map_location="cpu", weights_only=True)
-        head.load_state_dict(state["head"])
-        opt.load_state_dict(state["optimizer"])
-        step, wall_before = int(state["step"]), float(state["wall_s"])
+        step, wall_before = load_state(out, head, opt)
         history = json.loads((out / "history.json").read_text()) if (out / "history.json").is_file() else []
     t_resume = time.perf_counter()
 
-    def save_state() -> None:
-        import io
-
-        buf = io.BytesIO()
-        wall = wall_before + time.perf_counter() - t_resume
-        torch.save({"head": head.state_dict(), "optimizer": opt.state_dict(), "step": step, "wall_s": wall}, buf)
-        atomic_write_bytes(out / "state.pt", buf.getvalue())
+    def checkpoint_state() -> None:
+        save_state(out, head, opt, step, wall_before + time.perf_counter() - t_resume)
         atomic_write_text(out / "history.json", json.dumps(history, indent=2) + "\n")
 
     bar = tqdm(total=cfg.steps, initial=step, desc="training localiser", unit="step", disable=not progress)
@@ -214,7 +192,7 @@ def train_localiser(cfg: LocaliserTrainConfig, resume: bool = False, progress: b
             history.append({"step": step, "loss": losses["loss"].item(), **scores})
             tqdm.write(f"step {step}: {json.dumps(history[-1])}")
         if step % cfg.save_every == 0 or step == cfg.steps:
-            save_state()
+            checkpoint_state()
     bar.close()
     wall = wall_before + time.perf_counter() - t_resume
     setup_s = t_resume - t_start

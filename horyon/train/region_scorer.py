@@ -29,10 +29,11 @@ import torch
 from tqdm import tqdm
 
 from horyon.errors import HoryonInputError
-from horyon.io.images import atomic_write_bytes, atomic_write_text
+from horyon.io.images import atomic_write_bytes
 from horyon.localise.depth_proposals import DepthProposalOptions, depth_proposals
 from horyon.model.region_scorer import RegionScorer, RegionScorerConfig, scorer_loss
 from horyon.train.localiser_data import SampleMix, ViewTargets, draw_samples
+from horyon.train.run_state import load_state, prepare_run_dir, save_state
 
 
 @dataclass
@@ -173,20 +174,6 @@ def collate_regions(views: RegionViews, samples: list[tuple[int, str, int]], sco
     return d, valid, torch.stack([text_cache[p] for _, p, _ in samples]), answer
 
 
-def _prepare_dir(out: Path, cfg: RegionScorerTrainConfig, resume: bool) -> None:
-    config_path = out / "config.json"
-    if resume:
-        if not (out / "state.pt").is_file():
-            raise HoryonInputError(f"--resume: {out} holds no state.pt to continue from")
-        if json.loads(config_path.read_text()) != json.loads(json.dumps(cfg.to_dict())):
-            raise HoryonInputError(f"--resume: {config_path} holds another recipe; start a new output_dir")
-        return
-    if out.exists() and any(out.iterdir()):
-        raise HoryonInputError(f"output_dir {out} is not empty: choose a new one, or pass --resume to continue")
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(config_path, json.dumps(cfg.to_dict(), indent=2) + "\n")
-
-
 @dataclass
 class RegionScorerTrainResult:
     output_dir: Path
@@ -200,7 +187,7 @@ def train_region_scorer(cfg: RegionScorerTrainConfig, resume: bool = False, prog
     if cfg.threads > 0:
         torch.set_num_threads(cfg.threads)
     out = Path(cfg.output_dir)
-    _prepare_dir(out, cfg, resume)
+    prepare_run_dir(out, cfg.to_dict(), resume)
     t_start = time.perf_counter()
     torch.manual_seed(cfg.seed)
     scorer = RegionScorer(cfg.model)
@@ -209,18 +196,9 @@ def train_region_scorer(cfg: RegionScorerTrainConfig, resume: bool = False, prog
     opt = torch.optim.AdamW(head.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     step, wall_before = 0, 0.0
     if resume:
-        state = torch.load(out / "state.pt", map_location="cpu", weights_only=True)
-        head.load_state_dict(state["head"])
-        opt.load_state_dict(state["optimizer"])
-        step, wall_before = int(state["step"]), float(state["wall_s"])
+        step, wall_before = load_state(out, head, opt)
     t_resume = time.perf_counter()
     text_cache: dict[str, torch.Tensor] = {}
-
-    def save_state() -> None:
-        buf = io.BytesIO()
-        wall = wall_before + time.perf_counter() - t_resume
-        torch.save({"head": head.state_dict(), "optimizer": opt.state_dict(), "step": step, "wall_s": wall}, buf)
-        atomic_write_bytes(out / "state.pt", buf.getvalue())
 
     bar = tqdm(total=cfg.steps, initial=step, desc="training region scorer", unit="step", disable=not progress)
     while step < cfg.steps:
@@ -236,7 +214,7 @@ def train_region_scorer(cfg: RegionScorerTrainConfig, resume: bool = False, prog
         bar.update(1)
         bar.set_postfix(loss=f"{loss.item():.3f}")
         if step % cfg.save_every == 0 or step == cfg.steps:
-            save_state()
+            save_state(out, head, opt, step, wall_before + time.perf_counter() - t_resume)
     bar.close()
     wall = wall_before + time.perf_counter() - t_resume
     setup_s = t_resume - t_start
