@@ -230,7 +230,8 @@ def run(args: argparse.Namespace) -> int:
         known = [s for s in ("anchor", "query") if boxes[s] is not None or masks[s] is not None]
         print(f"no box for the {' and '.join(s for s in ('anchor', 'query') if s not in known)}: localising "
               f"{args.prompt!r} with the offline localiser (--crop self"
-              + (f"; the {known[0]}'s box is kept)" if known else ")"), file=sys.stderr)
+              + (f"; the {known[0]}'s box is kept and its appearance guides the other view)" if known else ")"),
+              file=sys.stderr)
     try:
         estimate = estimate_pose(
             anchor, query, args.prompt, boxes["anchor"], boxes["query"], masks["anchor"], masks["query"], config=config
