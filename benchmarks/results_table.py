@@ -125,7 +125,8 @@ def main() -> int:
             "Made by `benchmarks/lmo_table.sh` then `python benchmarks/results_table.py RUNS`. Every method runs "
             "with the package defaults (Horyon-lite: the shipped checkpoint, matches in both directions, no cap, "
             "1024 registration seeds; docs/MODEL_CARD.md, \"Inference settings\"; every method: inlier threshold "
-            "10 mm, at most a tenth of the object's extent, docs/REGISTRATION.md).",
+            "10 mm, at most a tenth of the object's extent, docs/REGISTRATION.md). Seconds per pair are wall times of "
+            "runs that may have shared the 2 CPUs with other runs; `horyon bench pipeline` measures speed.",
             "",
             table,
             "",
