@@ -44,8 +44,16 @@ from horyon.localise.config import SelfLocaliserConfig
 from horyon.weights import default_localiser_path, default_region_scorer_path
 from horyon.core.frame import RGBDFrame
 
-_LOADED: dict[tuple[str, float, str], Any] = {}
+_LOADED: dict[tuple[str, float, str, str], Any] = {}
 PROPOSAL_MODES = ("depth", "none")
+
+
+def _load_once(path: Path, device: str | torch.device, kind: str, load: Any) -> Any:
+    """``load(path, device=device)``, once per process for each (file version, kind, device)."""
+    key = (str(path.resolve()), path.stat().st_mtime, kind, str(torch.device(device)))
+    if key not in _LOADED:
+        _LOADED[key] = load(path, device=device)
+    return _LOADED[key]
 
 
 def load_region_scorer(checkpoint: str | Path, device: str | torch.device = "cpu") -> Any:
@@ -55,10 +63,7 @@ def load_region_scorer(checkpoint: str | Path, device: str | torch.device = "cpu
     path = Path(checkpoint).expanduser()
     if not path.is_file():
         raise HoryonInputError(f"proposals='depth' needs a region-scorer checkpoint file; not found: {checkpoint}")
-    key = (str(path.resolve()), path.stat().st_mtime, "scorer:" + str(torch.device(device)))
-    if key not in _LOADED:
-        _LOADED[key] = RegionScorer.load(path, device=device)
-    return _LOADED[key]
+    return _load_once(path, device, "region scorer", RegionScorer.load)
 
 
 def load_localiser_model(checkpoint: str | Path, device: str | torch.device = "cpu") -> Any:
@@ -72,10 +77,7 @@ def load_localiser_model(checkpoint: str | Path, device: str | torch.device = "c
         raise HoryonInputError(f"--crop self needs a localiser checkpoint file; not found: {checkpoint}")
     if checkpoint_format(path) != CHECKPOINT_FORMAT:
         return load_model(path, device=str(torch.device(device)))
-    key = (str(path.resolve()), path.stat().st_mtime, str(torch.device(device)))
-    if key not in _LOADED:
-        _LOADED[key] = LocaliserModel.load(path, device=device)
-    return _LOADED[key]
+    return _load_once(path, device, "localiser", LocaliserModel.load)
 
 
 def peak_component(prob: np.ndarray, relative_threshold: float = 0.5) -> tuple[tuple[int, int, int, int], np.ndarray, float]:
@@ -305,6 +307,14 @@ class SelfLocaliser:
             raise HoryonInputError(f"{frame.name}: the given box {box_xywh} lies outside the image")
         return self.scorer.descriptors(frame.rgb, labels, 1)
 
+    def _alone(self, frame: RGBDFrame, prompt: str, hint: ViewHint, scored: tuple | None) -> Localisation:
+        """One view by itself, as :meth:`__call__` decides it, from its already scored regions."""
+        if hint.box_xywh is not None:
+            return Localisation(tuple(float(v) for v in hint.box_xywh), score=1.0)
+        if scored is None:
+            return self.localise(frame.rgb, prompt, frame.name)
+        return self._region_answer(frame, prompt, scored[0], scored[2])
+
     def localise_pair(
         self, anchor: RGBDFrame, query: RGBDFrame, prompt: str, anchor_hint: ViewHint, query_hint: ViewHint
     ) -> tuple[Localisation, Localisation]:
@@ -320,20 +330,17 @@ class SelfLocaliser:
             return self(anchor, prompt, anchor_hint), self(query, prompt, query_hint)
         scored = [self.scored_regions(f, prompt) for f in frames]
         given = [h.box_xywh is not None for h in hints]
-        if any(given):
+        if any(given) and scored[1 - given.index(True)] is not None:
             k = given.index(True)
             u = 1 - k
-            if scored[u] is None:
-                return self(anchor, prompt, anchor_hint), self(query, prompt, query_hint)
             reference = self._reference_descriptor(frames[k], hints[k].box_xywh, scored[k])
             props, descriptors, probs = scored[u]
             j = reference_choice(probs[:-1], appearance_similarity(reference, descriptors)[0], weight)
-            out = [None, None]
-            out[k] = self(frames[k], prompt, hints[k])
+            out = [self._alone(frames[k], prompt, hints[k], scored[k])] * 2
             out[u] = self._region_answer(frames[u], prompt, props, probs, j)
             return out[0], out[1]
-        if scored[0] is None or scored[1] is None:
-            return self(anchor, prompt, anchor_hint), self(query, prompt, query_hint)
+        if any(given) or scored[0] is None or scored[1] is None:  # each view alone, from what is computed
+            return tuple(self._alone(f, prompt, h, sc) for f, h, sc in zip(frames, hints, scored))
         (props_a, d_a, p_a), (props_q, d_q, p_q) = scored
         i, j = joint_choice(p_a[:-1], p_q[:-1], appearance_similarity(d_a, d_q), weight)
         return self._region_answer(anchor, prompt, props_a, p_a, i), self._region_answer(query, prompt, props_q, p_q, j)
