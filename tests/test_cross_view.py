@@ -8,10 +8,10 @@ import pytest
 from horyon.localise.cross_view import appearance, appearance_similarity, joint_choice, reference_choice
 
 
-def test_appearance_leaves_out_area_and_aspect():
+def test_appearance_keeps_only_the_leading_appearance_columns():
     d = np.array([[1.0, 0.0, 5.0, 9.0], [1.0, 0.0, -3.0, 0.1]])
-    assert np.allclose(appearance(d), [[1.0, 0.0], [1.0, 0.0]])
-    assert np.allclose(appearance_similarity(d, d), 1.0)
+    assert np.allclose(appearance(d, 2), [[1.0, 0.0], [1.0, 0.0]])
+    assert np.allclose(appearance_similarity(d, d, 2), 1.0)
 
 
 def test_joint_choice_prefers_the_pair_that_looks_alike():

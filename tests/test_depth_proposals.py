@@ -7,7 +7,8 @@ import pytest
 
 from horyon.errors import HoryonInputError
 from horyon.localise.depth_proposals import (
-    DepthProposalOptions, back_project, depth_edges, depth_proposals, height_above_plane, support_plane,
+    DepthProposalOptions, back_project, depth_edges, depth_proposals, height_above_plane, region_extents_m,
+    support_plane,
 )
 from horyon.localise.scoring import box_iou_xywh
 
@@ -45,6 +46,24 @@ def test_plane_alone_or_no_depth_gives_nothing():
     assert len(depth_proposals(tilted_table([]), K)) == 0
     none = depth_proposals(np.zeros((H, W), np.float32), K)
     assert len(none) == 0 and none.plane is None and none.labels.shape == (H, W)
+
+
+def test_region_extents_are_metric_and_independent_of_distance():
+    # a fronto-parallel plane (height = distance − z) and a 10 cm-high, 21.6 × 10.8 cm patch in front
+    # of it, seen from 1 m and from 2 m: the same metres from about a quarter of the pixels
+    sizes = []
+    for distance in (1.0, 2.0):
+        z = distance - 0.1
+        w_px, h_px = round(0.216 * K[0, 0] / z), round(0.108 * K[1, 1] / z)
+        depth = np.full((H, W), distance, np.float32)
+        depth[60:60 + h_px, 80:80 + w_px] = z
+        labels = np.zeros((H, W), np.int32)
+        labels[60:60 + h_px, 80:80 + w_px] = 1
+        top, mean_h, major, minor = region_extents_m(depth, K, labels, 1, np.array([0.0, 0.0, -1.0, distance]))[0]
+        assert top == pytest.approx(0.1, abs=1e-5) and mean_h == pytest.approx(0.1, abs=1e-5)
+        sizes.append((major, minor))
+    for major, minor in sizes:
+        assert major == pytest.approx(0.216, rel=0.03) and minor == pytest.approx(0.108, rel=0.03)
 
 
 def test_plane_fit_orientation_and_heights():

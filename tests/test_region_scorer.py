@@ -7,7 +7,9 @@ import pytest
 import torch
 
 from horyon.errors import HoryonInputError
-from horyon.model.region_scorer import RegionScorer, RegionScorerConfig, region_descriptors, scorer_loss
+from horyon.model.region_scorer import (
+    GEOMETRY_DIM, RegionScorer, RegionScorerConfig, RegionScorerEnsemble, head_members, region_descriptors, scorer_loss,
+)
 from horyon.synth.colors import COLOUR_NAMES
 from horyon.train.region_scorer import matched_regions
 
@@ -85,6 +87,38 @@ def test_tiny_training_step_learns_colour_words(tmp_path):
         RegionScorer.load(default_localiser_path())
 
 
+def test_ensemble_averages_member_logits_and_round_trips(tmp_path):
+    torch.manual_seed(0)
+    scorer = RegionScorer(RegionScorerConfig(**TINY, members=3))
+    assert isinstance(scorer.head, RegionScorerEnsemble) and len(head_members(scorer.head)) == 3
+    rgb, labels = two_patch_image()
+    d = torch.from_numpy(scorer.descriptors(rgb, labels, 2))[None]
+    valid = torch.ones(1, 2, dtype=torch.bool)
+    text = scorer.sentence(["red box"])
+    each = torch.stack([m(d, valid, text) for m in scorer.head.members])
+    assert not torch.allclose(each[0], each[1])  # members start apart
+    assert torch.allclose(scorer.head(d, valid, text), each.mean(0))
+    again = RegionScorer.load(scorer.save(tmp_path / "ens.safetensors"))
+    assert again.config.members == 3
+    assert np.allclose(again.probabilities(d[0].numpy(), "red box"), scorer.probabilities(d[0].numpy(), "red box"), atol=1e-6)
+    single = RegionScorer(RegionScorerConfig(**TINY))
+    assert head_members(single.head) == [single.head]
+    with pytest.raises(HoryonInputError, match="members"):
+        RegionScorerConfig(members=0)
+
+
+def test_geometry_columns_come_from_the_depth_or_are_zero():
+    scorer = RegionScorer(RegionScorerConfig(**TINY, geometry=True))
+    rgb, labels = two_patch_image()
+    plain = scorer.descriptors(rgb, labels, 2)
+    assert plain.shape == (2, scorer.config.descriptor_dim) and np.all(plain[:, -GEOMETRY_DIM:] == 0)
+    extents = np.array([[0.1, 0.05, 0.2, 0.1], [0.01, 0.005, 0.03, 0.02]])
+    geo = scorer.descriptors(rgb, labels, 2, extents)
+    assert np.allclose(geo[:, :-GEOMETRY_DIM], plain[:, :-GEOMETRY_DIM])
+    assert np.isclose(geo[0, -4], 0.0) and geo[1, -4] < geo[0, -4]  # 100 mm → 0; smaller is lower
+    assert scorer.config.appearance_dim == scorer.config.descriptor_dim - 2 - GEOMETRY_DIM
+
+
 def test_training_run_writes_resumes_and_refuses(tmp_path):
     """`horyon train-region-scorer` on the shipped demo scenes: a checkpoint, a cached descriptor file,
     resume of the same recipe, and clear refusals."""
@@ -93,11 +127,12 @@ def test_training_run_writes_resumes_and_refuses(tmp_path):
 
     out = tmp_path / "run"
     base = [f"data=[{demo_data_dir()}]", f"split={DEMO_SPLIT}", f"output_dir={out}", "steps=4", "batch_size=4",
-            "save_every=2", "model.hidden=16", "model.image_size=64"]
+            "save_every=2", "model.hidden=16", "model.image_size=64", "model.geometry=true", "model.members=2"]
     cfg = load_region_scorer_config(None, base)
     result = train_region_scorer(cfg, progress=False)
     assert result.steps == 4 and result.checkpoint.is_file() and (out / "regions.pt").is_file()
-    assert RegionScorer.load(result.checkpoint).config.hidden == 16
+    loaded = RegionScorer.load(result.checkpoint).config
+    assert loaded.hidden == 16 and loaded.geometry and loaded.members == 2
     with pytest.raises(HoryonInputError, match="not empty"):
         train_region_scorer(cfg, progress=False)
     again = train_region_scorer(cfg, resume=True, progress=False)  # already at its last step
@@ -106,3 +141,30 @@ def test_training_run_writes_resumes_and_refuses(tmp_path):
         train_region_scorer(load_region_scorer_config(None, base + ["lr=0.01"]), resume=True, progress=False)
     with pytest.raises(HoryonInputError, match="at least one training dataset"):
         load_region_scorer_config(None, ["steps=3"])
+
+
+def test_two_datasets_keep_their_object_ids_apart():
+    """Two synthetic datasets both number their objects from 1: merged, each keeps its own prompts."""
+    from horyon.cli.demo import DEMO_SPLIT, demo_data_dir
+    from horyon.data.bop import BopDataset
+    from horyon.train.localiser_data import OBJECT_KEY_STRIDE, training_views
+
+    root = demo_data_dir()
+    views, prompts = training_views([root, root], DEMO_SPLIT)
+    ids = sorted(BopDataset(root, split=DEMO_SPLIT).prompts())
+    assert sorted(prompts) == ids + [OBJECT_KEY_STRIDE + i for i in ids]
+    assert {offset for *_, offset in views} == {0, OBJECT_KEY_STRIDE} and len(views) % 2 == 0
+    assert prompts[ids[0]] == prompts[OBJECT_KEY_STRIDE + ids[0]]  # the same folder twice: same prompts
+
+
+def test_sample_mix_is_checked_where_both_recipes_read_it():
+    from horyon.train.localiser import load_localiser_config
+    from horyon.train.region_scorer import load_region_scorer_config
+
+    for load in (load_localiser_config, load_region_scorer_config):
+        cfg = load(None, ["data=[x]", "mix.kind_weights=[1, 0, 0]"])
+        assert cfg.mix.kind_weights == (1.0, 0.0, 0.0)
+        with pytest.raises(HoryonInputError, match="negative and misleading"):
+            load(None, ["data=[x]", "mix.negative=0.9", "mix.misleading=0.3"])
+        with pytest.raises(HoryonInputError, match="kind_weights"):
+            load(None, ["data=[x]", "mix.kind_weights=[0, 0, 0]"])

@@ -33,6 +33,32 @@ def test_two_colour_phrase() -> None:
     assert summarise_colours(rgb).phrase == "red and white"
 
 
+@pytest.mark.parametrize("rgb, phrase", [
+    ((20, 80, 25), "dark green"), ((20, 35, 100), "dark blue"), ((150, 175, 235), "light blue"),
+    ((235, 215, 190), "off-white"), ((85, 85, 85), "dark grey"), ((185, 185, 185), "light grey"),
+    ((60, 35, 15), "dark brown"),
+])
+def test_shade_words(rgb: tuple[int, int, int], phrase: str) -> None:
+    assert summarise_colours(np.tile([rgb], (50, 1)).astype(np.uint8)).phrase == phrase
+
+
+def test_shade_words_in_two_colour_phrase_and_named() -> None:
+    rgb = np.concatenate([np.tile([[20, 80, 25]], (60, 1)), np.tile([[235, 215, 190]], (40, 1))]).astype(np.uint8)
+    s = summarise_colours(rgb)
+    assert s.phrase == "dark green and off-white" and s.named == ("green", "white")
+
+
+def test_shaded_textures_are_named_by_their_pixels() -> None:
+    def shaded_share(shades: float) -> float:
+        rng = np.random.default_rng(3)
+        phrases = [summarise_colours(textures.random_object_texture(rng, ["solid"], shades).image.reshape(-1, 3)).phrase
+                   for _ in range(60)]
+        return float(np.mean([p.startswith(("dark ", "light ", "off-")) for p in phrases]))
+
+    assert shaded_share(1.0) >= 0.4  # washed-out shades are often plain "white"
+    assert shaded_share(0.0) <= 0.15  # the palette's own colours stay plain
+
+
 def test_texture_lookup_and_uv_convention() -> None:
     tex = np.zeros((4, 4, 3), np.uint8)
     tex[0] = 255  # top row white: v near 1 is the top

@@ -33,6 +33,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--confusers", type=float, default=0.0, metavar="P",
                    help="share of distractors drawn from a target's category, so that only the prompt's colour, "
                         "pattern or material tells them apart (default 0)")
+    p.add_argument("--shades", type=float, default=0.0, metavar="P",
+                   help="probability that each object colour is a dark, light or washed-out shade of its palette "
+                        "colour; prompts then say \"dark green\", \"light blue\", \"off-white\" (default 0)")
     p.add_argument("--depth-noise", action="store_true", help="apply the sensor-like depth noise model")
     p.add_argument("--no-shadows", action="store_true", help="skip shadow rays (faster, flatter images)")
     p.add_argument("--split", default="train", help="split folder name (default train)")
@@ -49,7 +52,8 @@ def config_from_args(args: argparse.Namespace):
     from horyon.synth.sources import parse_sources
 
     scene = SceneConfig(width=args.width, height=args.height, depth_noise=args.depth_noise, shadows=not args.no_shadows,
-                        distractors=(int(args.distractors[0]), int(args.distractors[1])), confusers=float(args.confusers))
+                        distractors=(int(args.distractors[0]), int(args.distractors[1])), confusers=float(args.confusers),
+                        shades=float(args.shades))
     return SynthConfig(
         scenes=args.scenes, views_per_scene=args.views_per_scene, seed=args.seed,
         objects=tuple(parse_sources(args.objects)), num_objects=args.num_objects,

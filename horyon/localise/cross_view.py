@@ -2,8 +2,8 @@
 
 Each view's region scorer gives probabilities ``p`` over its proposals. With descriptors ``d``
 (:func:`~horyon.model.region_scorer.region_descriptors`), two regions look alike when their
-descriptors (colour names, RGB statistics, pooled CNN features; area and aspect left out, since
-they change with the viewpoint) have a high cosine. The pair chosen maximises
+descriptors (colour names, RGB statistics, pooled CNN features; area, aspect and metric size left
+out, since the first two change with the viewpoint and the part of an object in view changes the last) have a high cosine. The pair chosen maximises
 
     log p_a(i) + log p_q(j) + w · cos(d_a(i), d_q(j)),
 
@@ -16,15 +16,16 @@ from __future__ import annotations
 import numpy as np
 
 
-def appearance(descriptors: np.ndarray) -> np.ndarray:
-    """(P, D) descriptors → (P, D − 2) unit vectors without the area and aspect columns."""
-    x = np.asarray(descriptors, np.float64)[:, :-2]
+def appearance(descriptors: np.ndarray, appearance_dim: int) -> np.ndarray:
+    """(P, D) descriptors → (P, appearance_dim) unit vectors of their leading appearance columns."""
+    x = np.asarray(descriptors, np.float64)[:, :appearance_dim]
     return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
 
 
-def appearance_similarity(descriptors_a: np.ndarray, descriptors_q: np.ndarray) -> np.ndarray:
-    """(Pa, Pq) cosine similarity of the regions' appearance."""
-    return appearance(descriptors_a) @ appearance(descriptors_q).T
+def appearance_similarity(descriptors_a: np.ndarray, descriptors_q: np.ndarray, appearance_dim: int) -> np.ndarray:
+    """(Pa, Pq) cosine similarity of the regions' appearance
+    (:attr:`~horyon.model.region_scorer.RegionScorerConfig.appearance_dim` leading columns)."""
+    return appearance(descriptors_a, appearance_dim) @ appearance(descriptors_q, appearance_dim).T
 
 
 def _log(p: np.ndarray) -> np.ndarray:

@@ -2,8 +2,8 @@
 
 On a tabletop an object is a compact 3D segment on a plane. Steps, per view:
 
-1. back-project every ``plane_stride``-th pixel with depth and fit the dominant plane by RANSAC
-   (Open3D ``segment_plane``, seeded), oriented so that the camera lies above it;
+1. back-project every ``plane_stride``-th pixel with depth and fit the dominant plane by seeded
+   RANSAC (:func:`support_plane`), oriented so that the camera lies above it;
 2. the height of every pixel above that plane (metres);
 3. foreground: heights in ``[min_height_m, max_height_m]``, minus pixels on a depth edge (a
    jump of more than ``depth_jump_m`` to a 4-neighbour), which separates touching objects;
@@ -15,13 +15,14 @@ Nothing here knows the prompt: the text-conditioned localiser scores the proposa
 ``min_plane_fraction`` of the depth pixels, there are no proposals and the caller falls back to
 the heat map alone.
 
-Cost: one RANSAC over about H·W/4 points (a few tens of ms at 640×480) and image-sized
-numpy/OpenCV passes.
+Cost: one RANSAC (200 hypotheses scored on 4096 points, one refit over about H·W/4 points: a few
+tens of ms at 640×480) and image-sized numpy/OpenCV passes.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import cv2
 import numpy as np
@@ -79,18 +80,34 @@ def back_project(depth_m: np.ndarray, K: np.ndarray, stride: int = 1) -> tuple[n
 
 def support_plane(points_m: np.ndarray, options: DepthProposalOptions = DepthProposalOptions()) -> np.ndarray | None:
     """(4,) plane ``(nx, ny, nz, d)`` with unit n and the camera (origin) on its positive side, or
-    None when fewer than ``min_plane_fraction`` of the points lie on the best plane."""
-    import open3d as o3d
+    None when fewer than ``min_plane_fraction`` of the points lie on the best plane.
 
+    RANSAC, written here because Open3D's ``segment_plane`` runs its hypotheses on several threads
+    and, seeded or not, does not always return the same plane for the same depth: ``plane_iterations``
+    planes through three points drawn from ``seed`` are counted on a fixed subset of at most 4096
+    points; the best one's inliers (within ``plane_threshold_m``) among all points are refitted by
+    least squares (the normal is their covariance's least eigenvector)."""
+    points_m = np.asarray(points_m, np.float64)
     if len(points_m) < 3:
         return None
-    o3d.utility.random.seed(int(options.seed))
-    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_m))
-    plane, inliers = cloud.segment_plane(options.plane_threshold_m, 3, options.plane_iterations)
-    if len(inliers) < options.min_plane_fraction * len(points_m):
+    rng = np.random.default_rng(options.seed)
+    triples = points_m[rng.integers(0, len(points_m), (options.plane_iterations, 3))]
+    normals = np.cross(triples[:, 1] - triples[:, 0], triples[:, 2] - triples[:, 0])
+    length = np.linalg.norm(normals, axis=1)
+    good = length > 1e-12
+    if not good.any():
         return None
-    plane = np.asarray(plane, np.float64)
-    plane /= np.linalg.norm(plane[:3])
+    normals = normals[good] / length[good, None]
+    offsets = -(normals * triples[good, 0]).sum(1)
+    sample = points_m[rng.choice(len(points_m), min(4096, len(points_m)), replace=False)]
+    votes = (np.abs(sample @ normals.T + offsets) <= options.plane_threshold_m).sum(0)
+    best = int(np.argmax(votes))
+    inliers = points_m[np.abs(points_m @ normals[best] + offsets[best]) <= options.plane_threshold_m]
+    if len(inliers) < max(3, options.min_plane_fraction * len(points_m)):
+        return None
+    centre = inliers.mean(0)
+    normal = np.linalg.eigh(np.cov((inliers - centre).T))[1][:, 0]
+    plane = np.append(normal, -normal @ centre)
     return plane if plane[3] > 0 else -plane
 
 
@@ -143,3 +160,45 @@ def depth_proposals(depth_m: np.ndarray, K: np.ndarray, options: DepthProposalOp
     keys = (cv2.CC_STAT_LEFT, cv2.CC_STAT_TOP, cv2.CC_STAT_WIDTH, cv2.CC_STAT_HEIGHT)
     boxes = [tuple(int(stats[k, c]) for c in keys) for k in keep]
     return DepthProposals(relabel[labels], boxes, stats[keep, cv2.CC_STAT_AREA].astype(np.int64), plane)
+
+
+def region_extents_m(depth_m: np.ndarray, K: np.ndarray, labels: np.ndarray, n: int, plane: np.ndarray) -> np.ndarray:
+    """(n, 4) metric size of the proposals 1…n of ``labels``: the highest and the mean height of
+    their pixels above ``plane`` and the two extents of their footprint on it (√12 standard
+    deviations along each principal axis: the sides of a uniformly seen rectangle), all in metres.
+
+    What a camera sees of an object is scale-free in pixels; these say how big it is."""
+    H, W = labels.shape
+    lab = labels.reshape(-1).astype(np.int64)
+    inside = (lab > 0) & (depth_m.reshape(-1) > 0)
+    ys, xs = np.divmod(np.nonzero(inside)[0], W)
+    z = depth_m.reshape(-1)[inside].astype(np.float64)
+    P = np.stack([(xs + 0.5 - K[0, 2]) * z / K[0, 0], (ys + 0.5 - K[1, 2]) * z / K[1, 1], z], 1)
+    normal = plane[:3]
+    height = P @ normal + plane[3]
+    e1 = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(normal, e1)
+    a, b, li = P @ e1, P @ e2, lab[inside]
+    count = np.maximum(np.bincount(li, minlength=n + 1)[1:], 1).astype(np.float64)
+
+    def mean(v: np.ndarray) -> np.ndarray:
+        return np.bincount(li, v, minlength=n + 1)[1:] / count
+
+    top = np.zeros(n + 1)
+    np.maximum.at(top, li, height)
+    ma, mb = mean(a), mean(b)
+    caa, cbb, cab = mean(a * a) - ma**2, mean(b * b) - mb**2, mean(a * b) - ma * mb
+    half_trace, det = (caa + cbb) / 2, caa * cbb - cab**2
+    root = np.sqrt(np.maximum(half_trace**2 - det, 0.0))
+    major, minor = (np.sqrt(12.0) * np.sqrt(np.maximum(half_trace + s * root, 0.0)) for s in (1, -1))
+    return np.stack([top[1:], mean(height), major, minor], 1)
+
+
+def proposal_descriptors(scorer: Any, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, props: DepthProposals) -> np.ndarray:
+    """(P, D) region-scorer descriptors of a view's proposals, with their metric extents when the
+    scorer's config asks for ``geometry`` (:class:`~horyon.model.region_scorer.RegionScorer`)."""
+    extents = None
+    if scorer.config.geometry:
+        extents = region_extents_m(depth_m, K, props.labels, len(props), props.plane)
+    return scorer.descriptors(rgb, props.labels, len(props), extents)

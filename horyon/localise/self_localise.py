@@ -224,12 +224,13 @@ class SelfLocaliser:
     def scored_regions(self, frame: RGBDFrame, prompt: str) -> tuple[Any, np.ndarray, np.ndarray] | None:
         """(depth proposals, their descriptors (P, D), probabilities (P + 1,) with "not here" last),
         or None when the depth gives no proposals."""
-        from horyon.localise.depth_proposals import depth_proposals
+        from horyon.localise.depth_proposals import depth_proposals, proposal_descriptors
 
-        props = depth_proposals(frame.depth_m, np.asarray(frame.intrinsics.K, np.float64))
+        K = np.asarray(frame.intrinsics.K, np.float64)
+        props = depth_proposals(frame.depth_m, K)
         if len(props) == 0:
             return None
-        descriptors = self.scorer.descriptors(frame.rgb, props.labels, len(props))
+        descriptors = proposal_descriptors(self.scorer, frame.rgb, frame.depth_m, K, props)
         return props, descriptors, self.scorer.probabilities(descriptors, prompt)
 
     def _region_answer(self, frame: RGBDFrame, prompt: str, props: Any, probs: np.ndarray, choice: int | None = None) -> Localisation:
@@ -326,6 +327,7 @@ class SelfLocaliser:
 
         frames, hints = (anchor, query), (anchor_hint, query_hint)
         weight = float(self.config.cross_view_weight)
+        dim = self.scorer.config.appearance_dim if self.scorer is not None else 0
         if self.scorer is None or weight <= 0 or all(h.box_xywh is not None for h in hints):
             return self(anchor, prompt, anchor_hint), self(query, prompt, query_hint)
         scored = [self.scored_regions(f, prompt) for f in frames]
@@ -335,12 +337,12 @@ class SelfLocaliser:
             u = 1 - k
             reference = self._reference_descriptor(frames[k], hints[k].box_xywh, scored[k])
             props, descriptors, probs = scored[u]
-            j = reference_choice(probs[:-1], appearance_similarity(reference, descriptors)[0], weight)
+            j = reference_choice(probs[:-1], appearance_similarity(reference, descriptors, dim)[0], weight)
             out = [self._alone(frames[k], prompt, hints[k], scored[k])] * 2
             out[u] = self._region_answer(frames[u], prompt, props, probs, j)
             return out[0], out[1]
         if any(given) or scored[0] is None or scored[1] is None:  # each view alone, from what is computed
             return tuple(self._alone(f, prompt, h, sc) for f, h, sc in zip(frames, hints, scored))
         (props_a, d_a, p_a), (props_q, d_q, p_q) = scored
-        i, j = joint_choice(p_a[:-1], p_q[:-1], appearance_similarity(d_a, d_q), weight)
+        i, j = joint_choice(p_a[:-1], p_q[:-1], appearance_similarity(d_a, d_q, dim), weight)
         return self._region_answer(anchor, prompt, props_a, p_a, i), self._region_answer(query, prompt, props_q, p_q, j)

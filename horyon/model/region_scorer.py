@@ -6,13 +6,18 @@ against the prompt, and adds one "not here" option:
 1. a descriptor per region (:func:`region_descriptors`): the share of each of the basic colour
    names among its pixels (:func:`horyon.synth.colors.pixel_colour_names`, at full resolution),
    their mean and spread of RGB, the frozen EfficientNet-Lite0 features averaged over the region
-   at the strides in ``cnn_strides`` (the whole image seen at ``image_size``), and the region's
-   log area share and log aspect ratio;
+   at the strides in ``cnn_strides`` (the whole image seen at ``image_size``), the region's
+   log area share and log aspect ratio, and with ``geometry`` its metric size from the depth
+   (:func:`~horyon.localise.depth_proposals.region_extents_m`: height above the support plane,
+   footprint extents; logs of millimetres);
 2. the prompt: MiniLM-L6 token features, mean-pooled;
 3. region r and text t are embedded (two MLPs) and a third MLP scores ``[r ⊙ t, r, t]``;
    the "not here" logit is an MLP of t alone (a learned constant instead scored lower on
    synthetic validation and no better on lmo-s2: docs/MODEL_CARD.md);
 4. a softmax over the regions and "not here": the best region's probability is the confidence.
+   With ``members`` > 1, that many heads (different initialisations, each trained on its own
+   batches) are averaged at the logits: single heads disagree on real images far more than on
+   renders, and their mean transfers better (docs/MODEL_CARD.md).
 
 Pooling over an exact region keeps the evidence of small objects, which a stride-16 heat map
 blurs into its neighbours, and choosing among a handful of regions is an easier task than
@@ -36,6 +41,7 @@ from horyon.geometry.crop import full_crop
 from horyon.synth.colors import COLOUR_NAMES, pixel_colour_names
 
 CHECKPOINT_FORMAT = "horyon-region-scorer-v1"
+GEOMETRY_DIM = 4
 _CNN_CHANNELS = {4: 24, 8: 40, 16: 112}  # EfficientNet-Lite0's widths at its strides
 
 
@@ -48,18 +54,28 @@ class RegionScorerConfig:
     cnn_strides: tuple[int, ...] = (8,)
     hidden: int = 128
     max_text_tokens: int = 32
+    geometry: bool = False
+    members: int = 1
 
     def __post_init__(self) -> None:
         if self.image_size <= 0 or self.image_size % 32:
             raise HoryonInputError(f"RegionScorerConfig.image_size must be a positive multiple of 32, got {self.image_size}")
         self.cnn_strides = tuple(int(s) for s in self.cnn_strides)
+        if self.members < 1:
+            raise HoryonInputError(f"RegionScorerConfig.members must be ≥ 1, got {self.members}")
         bad = [s for s in self.cnn_strides if s not in _CNN_CHANNELS]
         if bad:
             raise HoryonInputError(f"RegionScorerConfig.cnn_strides: {bad} not among {sorted(_CNN_CHANNELS)}")
 
     @property
+    def appearance_dim(self) -> int:
+        """The descriptor's leading columns that say what a region looks like (colour and CNN
+        features), as opposed to its size and shape, which change with the viewpoint."""
+        return len(COLOUR_NAMES) + 6 + sum(_CNN_CHANNELS[s] for s in self.cnn_strides)
+
+    @property
     def descriptor_dim(self) -> int:
-        return len(COLOUR_NAMES) + 6 + sum(_CNN_CHANNELS[s] for s in self.cnn_strides) + 2
+        return self.appearance_dim + 2 + (GEOMETRY_DIM if self.geometry else 0)
 
     def to_dict(self) -> dict[str, Any]:
         from horyon.core.config import to_dict
@@ -80,10 +96,17 @@ def _per_label_mean(labels: np.ndarray, values: np.ndarray, n: int) -> np.ndarra
     return sums / count[:, None]
 
 
+def geometry_columns(extents_m: np.ndarray) -> np.ndarray:
+    """(n, 4) descriptor columns from :func:`~horyon.localise.depth_proposals.region_extents_m`:
+    log(size / 100 mm) / 2, clipped at 1 mm."""
+    return (np.log(np.maximum(np.asarray(extents_m, np.float64), 1e-3) / 0.1) / 2.0).astype(np.float32)
+
+
 def region_descriptors(
     rgb: np.ndarray, labels: np.ndarray, n: int, cnn_maps: dict[int, torch.Tensor], image_size: int
 ) -> np.ndarray:
-    """(n, D) float32 descriptors (module doc, step 1) of the regions 1…n of ``labels`` (H, W) int.
+    """(n, D) float32 descriptors (module doc, step 1, without the geometry columns) of the regions
+    1…n of ``labels`` (H, W) int.
 
     ``rgb`` (H, W, 3) uint8; ``cnn_maps[s]`` (C, S/s, S/s) encoder features of the whole image
     seen at ``image_size`` S (:func:`~horyon.geometry.crop.full_crop`), for each pooled stride."""
@@ -140,6 +163,22 @@ class RegionScorerHead(nn.Module):
         return torch.cat([z, self.absent(t)], 1)
 
 
+class RegionScorerEnsemble(nn.Module):
+    """``members`` heads with the head's interface; the logits are the members' mean."""
+
+    def __init__(self, config: RegionScorerConfig, text_dim: int) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(RegionScorerHead(config, text_dim) for _ in range(config.members))
+
+    def forward(self, regions: torch.Tensor, valid: torch.Tensor, text: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m(regions, valid, text) for m in self.members]).mean(0)
+
+
+def head_members(head: nn.Module) -> list[nn.Module]:
+    """The heads to train: an ensemble's members, or the head itself."""
+    return list(head.members) if isinstance(head, RegionScorerEnsemble) else [head]
+
+
 class RegionScorer(nn.Module):
     """The head with the frozen encoders it needs; :meth:`probabilities` scores one view's regions."""
 
@@ -152,7 +191,9 @@ class RegionScorer(nn.Module):
 
             encoder = build_encoder(HoryonConfig(family="lite", crop_size=config.image_size, max_text_tokens=config.max_text_tokens))
         self.encoder = encoder
-        self.head = RegionScorerHead(config, int(encoder.text_dim))
+        # one head keeps the state-dict layout of single-head checkpoints
+        head_type = RegionScorerHead if config.members == 1 else RegionScorerEnsemble
+        self.head = head_type(config, int(encoder.text_dim))
 
     @torch.no_grad()
     def sentence(self, prompts: list[str]) -> torch.Tensor:
@@ -172,8 +213,15 @@ class RegionScorer(nn.Module):
         maps = self.encoder.vision.features(image, max_stride=max(self.config.cnn_strides))
         return {s: maps[s][0] for s in self.config.cnn_strides}
 
-    def descriptors(self, rgb: np.ndarray, labels: np.ndarray, n: int) -> np.ndarray:
-        return region_descriptors(rgb, labels, n, self.cnn_maps(rgb), self.config.image_size)
+    def descriptors(self, rgb: np.ndarray, labels: np.ndarray, n: int, extents_m: np.ndarray | None = None) -> np.ndarray:
+        """(n, D) descriptors of the regions 1…n of ``labels``. With ``geometry`` in the config,
+        ``extents_m`` (n, 4) from :func:`~horyon.localise.depth_proposals.region_extents_m`; None
+        (a region not cut from the depth, such as a user's box) gives zero geometry columns."""
+        d = region_descriptors(rgb, labels, n, self.cnn_maps(rgb), self.config.image_size)
+        if not self.config.geometry:
+            return d
+        geo = np.zeros((n, GEOMETRY_DIM), np.float32) if extents_m is None else geometry_columns(extents_m)
+        return np.concatenate([d, geo], 1)
 
     @torch.no_grad()
     def probabilities(self, descriptors: np.ndarray, prompt: str) -> np.ndarray:

@@ -185,12 +185,14 @@ def _geometry(category: str, rng: np.random.Generator, tex: textures.Texture) ->
     raise ValueError(f"unknown category {category!r}")
 
 
-def procedural_object(obj_id: int, rng: np.random.Generator, category: str | None = None) -> SynthObject:
-    """A random procedural object; ``category`` from :data:`CATEGORIES` (random when None)."""
+def procedural_object(obj_id: int, rng: np.random.Generator, category: str | None = None,
+                      shades: float = 0.0) -> SynthObject:
+    """A random procedural object; ``category`` from :data:`CATEGORIES` (random when None); ``shades``: the
+    probability that each texture colour is a darker, lighter or washed-out shade (:func:`textures.shade`)."""
     if category is None:
         category = str(rng.choice(list(CATEGORIES)))
     patterns, materials = CATEGORIES[category]
-    tex = textures.random_object_texture(rng, patterns)
+    tex = textures.random_object_texture(rng, patterns, shades)
     uvm, image, sym_d, sym_c, can_lie = _geometry(category, rng, tex)
     mesh = to_mesh(uvm, image, f"obj_{obj_id:06d}")
     return SynthObject(

@@ -1,5 +1,6 @@
 """Colour words computed from pixels: each pixel gets a basic colour name from its hue, saturation and
-value; an object's colour phrase names the one or two most frequent ones."""
+value; an object's colour phrase names the one or two most frequent ones, each with a shade word
+("dark green", "light blue", "off-white") when its pixels are on average far from the plain colour."""
 
 from __future__ import annotations
 
@@ -49,34 +50,69 @@ def pixel_colour_names(rgb: np.ndarray) -> np.ndarray:
     return names
 
 
+_CHROMATIC = ("red", "orange", "yellow", "green", "teal", "blue", "purple", "pink")
+
+
+def shade_word(name: str, mean_sat: float, mean_val: float) -> str:
+    """The shade of a colour name from its pixels' mean HSV saturation and value (both in [0, 1]):
+    "dark", "light", "off-" (white) or "". The limits keep the palette's plain colours unshaded."""
+    if name in _CHROMATIC:
+        if mean_val < 0.45:
+            return "dark"
+        if name != "pink" and mean_val >= 0.8 and mean_sat < 0.45:
+            return "light"
+    elif name == "brown" and mean_val < 0.28:
+        return "dark"
+    elif name == "grey":
+        return "dark" if mean_val < 0.35 else "light" if mean_val > 0.7 else ""
+    elif name == "white" and mean_sat >= 0.15:
+        return "off-"
+    return ""
+
+
 @dataclass(frozen=True)
 class ColourSummary:
-    """Colour names of a set of pixels, most frequent first, with their pixel fractions."""
+    """Colour names of a set of pixels, most frequent first, with their pixel fractions and shade words."""
 
     names: tuple[str, ...]
     fractions: tuple[float, ...]
+    shades: tuple[str, ...] = ()
+
+    def _shaded(self, k: int) -> str:
+        shade = self.shades[k] if k < len(self.shades) else ""
+        if shade == "off-":
+            return "off-" + self.names[k]
+        return f"{shade} {self.names[k]}" if shade else self.names[k]
 
     @property
     def phrase(self) -> str:
-        """"red" or "red and white" (a second colour is named when it covers ≥ 25 % of the pixels)."""
+        """"red", "dark green" or "red and off-white" (a second colour is named when it covers ≥ 25 % of
+        the pixels)."""
         if len(self.names) > 1 and self.fractions[1] >= 0.25:
-            return f"{self.names[0]} and {self.names[1]}"
-        return self.names[0]
+            return f"{self._shaded(0)} and {self._shaded(1)}"
+        return self._shaded(0)
 
     @property
     def named(self) -> tuple[str, ...]:
-        return tuple(self.phrase.split(" and "))
+        """The basic colour names the phrase uses, without shade words."""
+        return self.names[:2] if len(self.names) > 1 and self.fractions[1] >= 0.25 else self.names[:1]
 
 
 def summarise_colours(rgb: np.ndarray) -> ColourSummary:
     """Colour names of (N, 3) pixels (uint8, or float in [0, 1]) sorted by frequency."""
     if len(rgb) == 0:
         raise ValueError("summarise_colours: no pixels")
-    counts = np.bincount(pixel_colour_names(rgb), minlength=len(COLOUR_NAMES))
+    names = pixel_colour_names(rgb)
+    counts = np.bincount(names, minlength=len(COLOUR_NAMES))
     order = np.argsort(-counts, kind="stable")
     order = order[counts[order] > 0]
     frac = counts[order] / counts.sum()
-    return ColourSummary(tuple(COLOUR_NAMES[i] for i in order), tuple(float(f) for f in frac))
+    rgb_u8 = (np.clip(rgb, 0, 1) * 255).astype(np.uint8) if np.asarray(rgb).dtype != np.uint8 else np.asarray(rgb)
+    hsv = cv2.cvtColor(rgb_u8.reshape(-1, 1, 3), cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3) / 255.0
+    sat = np.bincount(names, hsv[:, 1], minlength=len(COLOUR_NAMES)) / np.maximum(counts, 1)
+    val = np.bincount(names, hsv[:, 2], minlength=len(COLOUR_NAMES)) / np.maximum(counts, 1)
+    shades = tuple(shade_word(COLOUR_NAMES[i], float(sat[i]), float(val[i])) for i in order)
+    return ColourSummary(tuple(COLOUR_NAMES[i] for i in order), tuple(float(f) for f in frac), shades)
 
 
 def misleading_colour(summary: ColourSummary, rng: np.random.Generator) -> str:

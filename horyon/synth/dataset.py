@@ -60,6 +60,8 @@ class SynthConfig:
             raise HoryonInputError(f"--distractors MIN MAX needs 0 ≤ MIN ≤ MAX, got {d0} {d1}")
         if not 0.0 <= self.scene.confusers <= 1.0:
             raise HoryonInputError(f"--confusers must be in [0, 1], got {self.scene.confusers}")
+        if not 0.0 <= self.scene.shades <= 1.0:
+            raise HoryonInputError(f"--shades must be in [0, 1], got {self.scene.shades}")
         if not self.split or "/" in self.split:
             raise HoryonInputError(f"--split must be a folder name, got {self.split!r}")
 
@@ -150,7 +152,7 @@ def prepare_output(out: Path, cfg: SynthConfig, overwrite: bool) -> bool:
 
 def build_objects(cfg: SynthConfig) -> list[SynthObject]:
     """The dataset's objects with colours computed from their rendered pixels."""
-    objects = sources.make_objects(list(cfg.objects), cfg.object_count, cfg.seed)
+    objects = sources.make_objects(list(cfg.objects), cfg.object_count, cfg.seed, cfg.scene.shades)
     for obj in objects:
         obj.colours = rendered_colours(obj)
     return objects
@@ -183,6 +185,7 @@ def write_object_files(out: Path, cfg: SynthConfig, objects: list[SynthObject]) 
             "name": obj.name, "shape": obj.shape_word, "material": obj.material, "pattern": obj.pattern,
             "size_class": obj.size_class, "diameter_mm": round(obj.diameter_mm, 2),
             "colours": {n: round(f, 3) for n, f in zip(obj.colours.names, obj.colours.fractions)},
+            "colour_phrase": obj.colours.phrase,
             "source": obj.source,
         }
     bop_writer.write_json(out / "models" / "models_info.json", info)

@@ -31,6 +31,7 @@ class SceneConfig:
     elevation_deg: tuple[float, float] = (15.0, 80.0)
     distractors: tuple[int, int] = (1, 4)
     confusers: float = 0.0  # share of distractors that are a target's category (same shape word, other colours)
+    shades: float = 0.0  # probability that an object colour (targets and distractors) is a dark/light/washed-out shade
     spread_mm: float = 220.0  # objects stand within this radius of the scene centre
     shadows: bool = True
     depth_noise: bool = False
@@ -116,7 +117,7 @@ def _distractor_category(targets: list[SynthObject], rng: np.random.Generator, c
 def sample_layout(targets: list[SynthObject], rng: np.random.Generator, cfg: SceneConfig) -> SceneLayout:
     """Place the targets and a few random distractors without overlap; draw support, background and light."""
     n_distract = int(rng.integers(cfg.distractors[0], cfg.distractors[1] + 1))
-    distractors = [catalog.procedural_object(0, rng, _distractor_category(targets, rng, cfg.confusers))
+    distractors = [catalog.procedural_object(0, rng, _distractor_category(targets, rng, cfg.confusers), cfg.shades)
                    for _ in range(n_distract)]
     placed: list[Placed] = []
     circles: list[tuple[np.ndarray, float]] = []

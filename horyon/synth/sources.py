@@ -131,8 +131,9 @@ def parse_sources(specs: list[str]) -> list[str]:
     return list(specs)
 
 
-def make_objects(specs: list[str], count: int, seed: int) -> list[SynthObject]:
-    """``count`` objects (ids 1..count) drawn round-robin from the sources, deterministic for ``seed``.
+def make_objects(specs: list[str], count: int, seed: int, shades: float = 0.0) -> list[SynthObject]:
+    """``count`` objects (ids 1..count) drawn round-robin from the sources, deterministic for ``seed``;
+    ``shades`` as in :func:`catalog.procedural_object`.
 
     Procedural objects cycle through every category before repeating one; pybullet objects take the
     named ones first, then random objects; folder objects are taken in file order.
@@ -157,7 +158,7 @@ def make_objects(specs: list[str], count: int, seed: int) -> list[SynthObject]:
         obj_id = i + 1
         rng = np.random.default_rng([seed, 1, obj_id])
         if kind == "procedural":
-            objects.append(catalog.procedural_object(obj_id, rng, item))
+            objects.append(catalog.procedural_object(obj_id, rng, item, shades))
         else:
             objects.append(load_entry(item, obj_id, rng))
     return objects

@@ -54,6 +54,18 @@ def jitter(rgb: tuple[int, int, int], rng: np.random.Generator, amount: float = 
     return np.clip(np.asarray(rgb, dtype=np.float64) + rng.normal(0.0, amount, 3), 0, 255)
 
 
+def shade(c: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A darker (p 0.45), lighter (0.35) or washed-out near-white (0.2) version of colour ``c`` (3,) float
+    RGB: real objects are dark green or off-white as often as they are the palette's pure hues."""
+    kind = rng.random()
+    c = np.asarray(c, np.float64)
+    if kind < 0.45:
+        return c * rng.uniform(0.25, 0.55)
+    if kind < 0.8:
+        return c + (255.0 - c) * rng.uniform(0.35, 0.65)
+    return c + (np.array([240.0, 238.0, 232.0]) - c) * rng.uniform(0.75, 0.9)
+
+
 def solid(c: np.ndarray, size: int = TEXTURE_SIZE) -> np.ndarray:
     return np.broadcast_to(np.asarray(c, dtype=np.uint8), (size, size, 3)).copy()
 
@@ -153,11 +165,14 @@ def two_colours(rng: np.random.Generator) -> tuple[str, str]:
     return names[i], names[j]
 
 
-def random_object_texture(rng: np.random.Generator, patterns: list[str]) -> Texture:
-    """A texture for an object, with a pattern drawn from ``patterns``."""
+def random_object_texture(rng: np.random.Generator, patterns: list[str], shades: float = 0.0) -> Texture:
+    """A texture for an object, with a pattern drawn from ``patterns``; each of its two colours is a
+    :func:`shade` of its palette colour with probability ``shades``."""
     pattern = str(rng.choice(patterns))
     n1, n2 = two_colours(rng)
     c1, c2 = jitter(PALETTE[n1], rng), jitter(PALETTE[n2], rng)
+    if shades > 0.0:  # no draw at 0: datasets made without shades keep their random streams
+        c1, c2 = (shade(c, rng) if rng.random() < shades else c for c in (c1, c2))
     if pattern == "solid":
         return Texture(solid(c1), pattern)
     if pattern == "stripes":

@@ -64,9 +64,6 @@ class LocaliserTrainConfig:
         from horyon.core.config import from_dict
 
         cfg = from_dict(cls, data, where)
-        cfg.mix.kind_weights = tuple(float(w) for w in cfg.mix.kind_weights)
-        if len(cfg.mix.kind_weights) != 3:
-            raise HoryonInputError(f"{where}.mix.kind_weights: need 3 weights (standard, no_name, generic)")
         if not cfg.data:
             raise HoryonInputError(f"{where}: 'data' needs at least one training dataset folder")
         if cfg.steps < 1 or cfg.batch_size < 1:

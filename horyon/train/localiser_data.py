@@ -15,6 +15,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import torch
@@ -66,12 +67,24 @@ def whole_image(rgb: np.ndarray, image_size: int) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(crop)).permute(2, 0, 1).float().div(255.0)
 
 
-def _view_list(root: Path, split: str) -> tuple[list[tuple], dict[int, dict[str, str]]]:
+OBJECT_KEY_STRIDE = 1_000_000
+
+
+def training_views(roots: list[Path], split: str) -> tuple[list[tuple[Any, int, int, int]], dict[int, dict[str, str]]]:
+    """Every view of the datasets as (dataset, scene, image, key offset), and the prompts by object
+    key ``offset + obj_id`` with offset = dataset index × :data:`OBJECT_KEY_STRIDE`: two synthetic
+    datasets both number their (different) objects from 1."""
     from horyon.data.bop import BopDataset
 
-    ds = BopDataset(root, split=split)
-    views = [(ds, s, im) for s in ds.scene_ids() for im in ds.image_ids(s)]
-    return views, ds.prompts()
+    views, prompts = [], {}
+    for index, root in enumerate(roots):
+        ds = BopDataset(Path(root), split=split)
+        offset = index * OBJECT_KEY_STRIDE
+        views += [(ds, s, im, offset) for s in ds.scene_ids() for im in ds.image_ids(s)]
+        prompts.update({offset + int(k): v for k, v in ds.prompts().items()})
+    if not views:
+        raise HoryonInputError(f"no views found in {[str(r) for r in roots]} (split {split!r})")
+    return views, prompts
 
 
 def encode_views(
@@ -90,18 +103,9 @@ def encode_views(
     if not 0.0 <= camera_look <= 1.0:
         raise HoryonInputError(f"camera_look must be in [0, 1], got {camera_look}")
 
-    views, prompts = [], {}
-    for root in roots:
-        v, p = _view_list(Path(root), split)
-        clash = set(p) & set(prompts)
-        if clash:
-            raise HoryonInputError(f"{root}: object ids {sorted(clash)[:5]} also used by another dataset")
-        views += v
-        prompts.update(p)
+    views, prompts = training_views(roots, split)
     if max_views is not None:
         views = views[:max_views]
-    if not views:
-        raise HoryonInputError(f"no views found in {[str(r) for r in roots]} (split {split!r})")
     S, M = model.config.image_size, model.config.heat_size
     maps: dict[str, list[torch.Tensor]] = {k: [] for k in MAP_KEYS}
     targets = []
@@ -109,16 +113,16 @@ def encode_views(
     for start in range(0, len(views), batch_size):
         chunk = views[start : start + batch_size]
         images = []
-        for offset, (ds, s, im) in enumerate(chunk):
+        for k, (ds, s, im, key_offset) in enumerate(chunk):
             rgb = cv2.cvtColor(cv2.imread(str(ds.rgb_path(s, im)), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
-            rng = np.random.default_rng([seed, start + offset])
+            rng = np.random.default_rng([seed, start + k])
             if camera_look > 0.0 and rng.random() < camera_look:
                 rgb = apply_camera_look(rgb, rng)
             images.append(whole_image(rgb, S))
             insts = ds.instances(s, im)
             heat = [heat_target(ds.mask(s, im, i.inst) > 0, M) for i in insts]
             targets.append(ViewTargets(
-                [int(i.obj_id) for i in insts],
+                [key_offset + int(i.obj_id) for i in insts],
                 torch.from_numpy(np.stack(heat)).half() if heat else torch.zeros(0, M, M, dtype=torch.float16),
                 [float(ds.visible_fraction(s, im, i.inst)) for i in insts],
             ))
@@ -145,6 +149,15 @@ class SampleMix:
     misleading: float = 0.15
     min_visib: float = 0.1
     kind_weights: tuple[float, float, float] = (0.6, 0.2, 0.2)
+
+    def __post_init__(self) -> None:
+        self.kind_weights = tuple(float(w) for w in self.kind_weights)
+        if len(self.kind_weights) != 3 or min(self.kind_weights) < 0 or sum(self.kind_weights) <= 0:
+            raise HoryonInputError(f"mix.kind_weights: need 3 non-negative weights (standard, no_name, generic), "
+                                   f"not all 0; got {list(self.kind_weights)}")
+        if not (0.0 <= self.negative and 0.0 <= self.misleading and self.negative + self.misleading <= 1.0):
+            raise HoryonInputError(f"mix: negative and misleading shares must be ≥ 0 and sum to ≤ 1, got "
+                                   f"{self.negative}, {self.misleading}")
 
 
 def draw_samples(views: EncodedViews, n: int, mix: SampleMix, rng: np.random.Generator) -> list[tuple[int, str, int]]:

@@ -10,8 +10,10 @@ never asked for). The descriptors are cached in ``output_dir/regions.pt``.
 A sample is (view, prompt, answer), drawn as for the heat-map localiser
 (:func:`~horyon.train.localiser_data.draw_samples`): a present target's prompt with its region,
 or an absent object's / a misleading prompt with the answer "not here". Loss: cross-entropy over
-the view's regions and "not here" (:func:`~horyon.model.region_scorer.scorer_loss`).
-``output_dir/state.pt`` is written every ``save_every`` steps; ``--resume`` continues from it and
+the view's regions and "not here" (:func:`~horyon.model.region_scorer.scorer_loss`); with
+``model.members`` > 1 every member gets its own batch each step and their losses are summed.
+Datasets are merged with object keys that keep their ids apart
+(:func:`~horyon.train.localiser_data.training_views`). ``output_dir/state.pt`` is written every ``save_every`` steps; ``--resume`` continues from it and
 draws the batches the uninterrupted run would have (from ``(seed, step)``).
 """
 
@@ -30,9 +32,9 @@ from tqdm import tqdm
 
 from horyon.errors import HoryonInputError
 from horyon.io.images import atomic_write_bytes
-from horyon.localise.depth_proposals import DepthProposalOptions, depth_proposals
-from horyon.model.region_scorer import RegionScorer, RegionScorerConfig, scorer_loss
-from horyon.train.localiser_data import SampleMix, ViewTargets, draw_samples
+from horyon.localise.depth_proposals import DepthProposalOptions, depth_proposals, proposal_descriptors
+from horyon.model.region_scorer import RegionScorer, RegionScorerConfig, head_members, scorer_loss
+from horyon.train.localiser_data import SampleMix, ViewTargets, draw_samples, training_views
 from horyon.train.run_state import load_state, prepare_run_dir, save_state
 
 
@@ -67,7 +69,6 @@ class RegionScorerTrainConfig:
         from horyon.core.config import from_dict
 
         cfg = from_dict(cls, data, where)
-        cfg.mix.kind_weights = tuple(float(w) for w in cfg.mix.kind_weights)
         if not cfg.data:
             raise HoryonInputError(f"{where}: 'data' needs at least one training dataset folder")
         if cfg.steps < 1 or cfg.batch_size < 1:
@@ -109,18 +110,11 @@ def matched_regions(labels: np.ndarray, n: int, masks: list[np.ndarray], min_iou
 
 def build_region_views(cfg: RegionScorerTrainConfig, scorer: RegionScorer, progress: bool = True) -> RegionViews:
     """Descriptors and matches of every training view (see the module doc)."""
-    from horyon.data.bop import BopDataset
     from horyon.synth.camera_look import apply_camera_look
 
-    views, prompts = [], {}
-    for root in cfg.data:
-        ds = BopDataset(Path(root), split=cfg.split)
-        views += [(ds, s, im) for s in ds.scene_ids() for im in ds.image_ids(s)]
-        prompts.update(ds.prompts())
-    if not views:
-        raise HoryonInputError(f"no views in {cfg.data} (split {cfg.split!r})")
+    views, prompts = training_views([Path(r) for r in cfg.data], cfg.split)
     out = RegionViews([], [], [], prompts)
-    for index, (ds, s, im) in enumerate(tqdm(views, desc="region descriptors", unit="view", disable=not progress)):
+    for index, (ds, s, im, key_offset) in enumerate(tqdm(views, desc="region descriptors", unit="view", disable=not progress)):
         frame = ds.frame(s, im)
         rgb = frame.rgb
         rng = np.random.default_rng([cfg.seed, index])
@@ -129,11 +123,12 @@ def build_region_views(cfg: RegionScorerTrainConfig, scorer: RegionScorer, progr
         props = depth_proposals(frame.depth_m, np.asarray(frame.intrinsics.K), cfg.proposals)
         insts = ds.instances(s, im)
         regions = matched_regions(props.labels, len(props), [ds.mask(s, im, i.inst) > 0 for i in insts], cfg.min_iou)
-        d = scorer.descriptors(rgb, props.labels, len(props)) if len(props) else np.zeros((0, cfg.model.descriptor_dim), np.float32)
+        d = (proposal_descriptors(scorer, rgb, frame.depth_m, np.asarray(frame.intrinsics.K), props) if len(props)
+             else np.zeros((0, cfg.model.descriptor_dim), np.float32))
         out.descriptors.append(torch.from_numpy(d))
         out.regions.append(regions)
         visib = [float(ds.visible_fraction(s, im, i.inst)) if k >= 0 else 0.0 for i, k in zip(insts, regions)]
-        out.targets.append(ViewTargets([int(i.obj_id) for i in insts], torch.zeros(0), visib))
+        out.targets.append(ViewTargets([key_offset + int(i.obj_id) for i in insts], torch.zeros(0), visib))
     return out
 
 
@@ -201,12 +196,15 @@ def train_region_scorer(cfg: RegionScorerTrainConfig, resume: bool = False, prog
     text_cache: dict[str, torch.Tensor] = {}
 
     bar = tqdm(total=cfg.steps, initial=step, desc="training region scorer", unit="step", disable=not progress)
+    members = head_members(head)
     while step < cfg.steps:
-        rng = np.random.default_rng([cfg.seed, step])
-        d, valid, text, answer = collate_regions(views, draw_samples(views, cfg.batch_size, cfg.mix, rng), scorer, text_cache)
         for g in opt.param_groups:
             g["lr"] = float(cfg.lr * 0.5 * (1 + np.cos(np.pi * step / cfg.steps)))
-        loss = scorer_loss(head(d, valid, text), answer)
+        loss = torch.zeros(())
+        for k, member in enumerate(members):  # each member its own batches
+            rng = np.random.default_rng([cfg.seed, step] if k == 0 else [cfg.seed, step, k])
+            d, valid, text, answer = collate_regions(views, draw_samples(views, cfg.batch_size, cfg.mix, rng), scorer, text_cache)
+            loss = loss + scorer_loss(member(d, valid, text), answer)
         opt.zero_grad(set_to_none=True)
         loss.backward()
         opt.step()
