@@ -16,8 +16,9 @@ against the prompt, and adds one "not here" option:
    synthetic validation and no better on lmo-s2: docs/MODEL_CARD.md);
 4. a softmax over the regions and "not here": the best region's probability is the confidence.
    With ``members`` > 1, that many heads (different initialisations, each trained on its own
-   batches) are averaged at the logits: single heads disagree on real images far more than on
-   renders, and their mean transfers better (docs/MODEL_CARD.md).
+   batches) are averaged at the logits: a single head's lmo-s2 recall moves by ±0.09 with its seed
+   (±0.03 on renders); the mean of four is steadier and 0.01–0.13 better on unseen synthetic
+   objects, not measurably better on lmo-s2 (docs/MODEL_CARD.md).
 
 Pooling over an exact region keeps the evidence of small objects, which a stride-16 heat map
 blurs into its neighbours, and choosing among a handful of regions is an easier task than
@@ -70,7 +71,7 @@ class RegionScorerConfig:
     @property
     def appearance_dim(self) -> int:
         """The descriptor's leading columns that say what a region looks like (colour and CNN
-        features), as opposed to its size and shape, which change with the viewpoint."""
+        features), before its area, aspect and metric size."""
         return len(COLOUR_NAMES) + 6 + sum(_CNN_CHANNELS[s] for s in self.cnn_strides)
 
     @property
