@@ -106,7 +106,7 @@ def support_plane(points_m: np.ndarray, options: DepthProposalOptions = DepthPro
     if len(inliers) < max(3, options.min_plane_fraction * len(points_m)):
         return None
     centre = inliers.mean(0)
-    normal = np.linalg.eigh(np.cov((inliers - centre).T))[1][:, 0]
+    normal = np.linalg.eigh(np.cov(inliers.T))[1][:, 0]
     plane = np.append(normal, -normal @ centre)
     return plane if plane[3] > 0 else -plane
 
@@ -168,18 +168,14 @@ def region_extents_m(depth_m: np.ndarray, K: np.ndarray, labels: np.ndarray, n: 
     deviations along each principal axis: the sides of a uniformly seen rectangle), all in metres.
 
     What a camera sees of an object is scale-free in pixels; these say how big it is."""
-    H, W = labels.shape
-    lab = labels.reshape(-1).astype(np.int64)
-    inside = (lab > 0) & (depth_m.reshape(-1) > 0)
-    ys, xs = np.divmod(np.nonzero(inside)[0], W)
-    z = depth_m.reshape(-1)[inside].astype(np.float64)
-    P = np.stack([(xs + 0.5 - K[0, 2]) * z / K[0, 0], (ys + 0.5 - K[1, 2]) * z / K[1, 1], z], 1)
+    P, xy = back_project(np.where(labels > 0, depth_m, 0), K)
+    li = labels[xy[:, 1], xy[:, 0]].astype(np.int64)
     normal = plane[:3]
     height = P @ normal + plane[3]
     e1 = np.cross(normal, [1.0, 0.0, 0.0] if abs(normal[0]) < 0.9 else [0.0, 1.0, 0.0])
     e1 /= np.linalg.norm(e1)
     e2 = np.cross(normal, e1)
-    a, b, li = P @ e1, P @ e2, lab[inside]
+    a, b = P @ e1, P @ e2
     count = np.maximum(np.bincount(li, minlength=n + 1)[1:], 1).astype(np.float64)
 
     def mean(v: np.ndarray) -> np.ndarray:

@@ -26,14 +26,23 @@ OPPOSITES = {
 }
 
 
-def pixel_colour_names(rgb: np.ndarray) -> np.ndarray:
-    """(N, 3) uint8 or float [0, 1] RGB → (N,) int indices into ``COLOUR_NAMES``."""
+def pixel_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(N, 3) uint8 or float [0, 1] RGB → hue in degrees [0, 360), saturation and value in [0, 1], each (N,)."""
     rgb = np.asarray(rgb)
     rgb_u8 = (np.clip(rgb, 0, 1) * 255).astype(np.uint8) if rgb.dtype != np.uint8 else rgb
     hsv = cv2.cvtColor(rgb_u8.reshape(-1, 1, 3), cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3).astype(np.float64)
-    hue, sat, val = hsv[:, 0] * 360.0 / 256.0, hsv[:, 1] / 255.0, hsv[:, 2] / 255.0
+    return hsv[:, 0] * 360.0 / 256.0, hsv[:, 1] / 255.0, hsv[:, 2] / 255.0
+
+
+def pixel_colour_names(rgb: np.ndarray) -> np.ndarray:
+    """(N, 3) uint8 or float [0, 1] RGB → (N,) int indices into ``COLOUR_NAMES``."""
+    return hsv_colour_names(*pixel_hsv(rgb))
+
+
+def hsv_colour_names(hue: np.ndarray, sat: np.ndarray, val: np.ndarray) -> np.ndarray:
+    """Colour-name indices of pixels given as :func:`pixel_hsv` returns them."""
     idx = {n: i for i, n in enumerate(COLOUR_NAMES)}
-    names = np.full(len(hsv), idx["grey"], np.int64)
+    names = np.full(len(hue), idx["grey"], np.int64)
     upper = np.array([b for b, _ in _HUE_BINS])
     hue_name = np.array([idx[n] for _, n in _HUE_BINS])[np.searchsorted(upper, hue, side="right").clip(0, len(upper) - 1)]
     chromatic = sat >= 0.25 + 0.15 * (val < 0.35)
@@ -102,16 +111,14 @@ def summarise_colours(rgb: np.ndarray) -> ColourSummary:
     """Colour names of (N, 3) pixels (uint8, or float in [0, 1]) sorted by frequency."""
     if len(rgb) == 0:
         raise ValueError("summarise_colours: no pixels")
-    names = pixel_colour_names(rgb)
+    hue, sat, val = pixel_hsv(rgb)
+    names = hsv_colour_names(hue, sat, val)
     counts = np.bincount(names, minlength=len(COLOUR_NAMES))
     order = np.argsort(-counts, kind="stable")
     order = order[counts[order] > 0]
     frac = counts[order] / counts.sum()
-    rgb_u8 = (np.clip(rgb, 0, 1) * 255).astype(np.uint8) if np.asarray(rgb).dtype != np.uint8 else np.asarray(rgb)
-    hsv = cv2.cvtColor(rgb_u8.reshape(-1, 1, 3), cv2.COLOR_RGB2HSV_FULL).reshape(-1, 3) / 255.0
-    sat = np.bincount(names, hsv[:, 1], minlength=len(COLOUR_NAMES)) / np.maximum(counts, 1)
-    val = np.bincount(names, hsv[:, 2], minlength=len(COLOUR_NAMES)) / np.maximum(counts, 1)
-    shades = tuple(shade_word(COLOUR_NAMES[i], float(sat[i]), float(val[i])) for i in order)
+    mean_sat, mean_val = (np.bincount(names, v, minlength=len(COLOUR_NAMES)) / np.maximum(counts, 1) for v in (sat, val))
+    shades = tuple(shade_word(COLOUR_NAMES[i], float(mean_sat[i]), float(mean_val[i])) for i in order)
     return ColourSummary(tuple(COLOUR_NAMES[i] for i in order), tuple(float(f) for f in frac), shades)
 
 

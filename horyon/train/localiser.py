@@ -17,22 +17,20 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 import torch.nn.functional as F
 from tqdm import tqdm
 
-from horyon.errors import HoryonInputError
 from horyon.io.images import atomic_write_bytes, atomic_write_text
 from horyon.model.localiser import LocaliserConfig, LocaliserModel
-from horyon.train.run_state import load_state, prepare_run_dir, save_state
+from horyon.train.run_state import HeadRecipe, load_state, prepare_run_dir, save_state
 from horyon.train.localiser_data import EncodedViews, SampleMix, TextCache, collate, draw_samples, encode_views
 
 
 @dataclass
-class LocaliserTrainConfig:
+class LocaliserTrainConfig(HeadRecipe):
     """One localiser training run (``configs/localiser.yaml``)."""
 
     data: list[str] = field(default_factory=list)  # BOP-format training datasets (horyon synth)
@@ -54,28 +52,10 @@ class LocaliserTrainConfig:
     mix: SampleMix = field(default_factory=SampleMix)
     model: LocaliserConfig = field(default_factory=LocaliserConfig)
 
-    def to_dict(self) -> dict[str, Any]:
-        from horyon.core.config import to_dict
-
-        return to_dict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any], where: str = "config") -> "LocaliserTrainConfig":
-        from horyon.core.config import from_dict
-
-        cfg = from_dict(cls, data, where)
-        if not cfg.data:
-            raise HoryonInputError(f"{where}: 'data' needs at least one training dataset folder")
-        if cfg.steps < 1 or cfg.batch_size < 1:
-            raise HoryonInputError(f"{where}: steps and batch_size must be ≥ 1")
-        return cfg
-
 
 def load_localiser_config(path: str | Path | None, overrides: list[str] | None = None) -> LocaliserTrainConfig:
     """Read a YAML recipe (defaults when ``path`` is None) and apply ``key=value`` overrides."""
-    from horyon.train.config import read_recipe
-
-    return LocaliserTrainConfig.from_dict(*read_recipe(path, overrides))
+    return LocaliserTrainConfig.load(path, overrides)
 
 
 def localiser_loss(logits: torch.Tensor, heat: torch.Tensor, lambda_dice: float, lambda_peak: float) -> dict[str, torch.Tensor]:

@@ -13,7 +13,8 @@ or an absent object's / a misleading prompt with the answer "not here". Loss: cr
 the view's regions and "not here" (:func:`~horyon.model.region_scorer.scorer_loss`); with
 ``model.members`` > 1 every member gets its own batch each step and their losses are summed.
 Datasets are merged with object keys that keep their ids apart
-(:func:`~horyon.train.localiser_data.training_views`). ``output_dir/state.pt`` is written every ``save_every`` steps; ``--resume`` continues from it and
+(:func:`~horyon.train.localiser_data.training_views`). ``output_dir/state.pt`` is written every
+``save_every`` steps; ``--resume`` continues from it and
 draws the batches the uninterrupted run would have (from ``(seed, step)``).
 """
 
@@ -24,22 +25,20 @@ import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 import torch
 from tqdm import tqdm
 
-from horyon.errors import HoryonInputError
 from horyon.io.images import atomic_write_bytes
 from horyon.localise.depth_proposals import DepthProposalOptions, depth_proposals, proposal_descriptors
 from horyon.model.region_scorer import RegionScorer, RegionScorerConfig, head_members, scorer_loss
 from horyon.train.localiser_data import SampleMix, ViewTargets, draw_samples, training_views
-from horyon.train.run_state import load_state, prepare_run_dir, save_state
+from horyon.train.run_state import HeadRecipe, load_state, prepare_run_dir, save_state
 
 
 @dataclass
-class RegionScorerTrainConfig:
+class RegionScorerTrainConfig(HeadRecipe):
     """One region-scorer training run (``configs/region_scorer.yaml``)."""
 
     data: list[str] = field(default_factory=list)
@@ -59,27 +58,10 @@ class RegionScorerTrainConfig:
     proposals: DepthProposalOptions = field(default_factory=DepthProposalOptions)
     model: RegionScorerConfig = field(default_factory=RegionScorerConfig)
 
-    def to_dict(self) -> dict[str, Any]:
-        from horyon.core.config import to_dict
-
-        return to_dict(self)
-
-    @classmethod
-    def from_dict(cls, data: dict[str, Any], where: str = "config") -> "RegionScorerTrainConfig":
-        from horyon.core.config import from_dict
-
-        cfg = from_dict(cls, data, where)
-        if not cfg.data:
-            raise HoryonInputError(f"{where}: 'data' needs at least one training dataset folder")
-        if cfg.steps < 1 or cfg.batch_size < 1:
-            raise HoryonInputError(f"{where}: steps and batch_size must be ≥ 1")
-        return cfg
-
 
 def load_region_scorer_config(path: str | Path | None, overrides: list[str] | None = None) -> RegionScorerTrainConfig:
-    from horyon.train.config import read_recipe
-
-    return RegionScorerTrainConfig.from_dict(*read_recipe(path, overrides))
+    """Read a YAML recipe (defaults when ``path`` is None) and apply ``key=value`` overrides."""
+    return RegionScorerTrainConfig.load(path, overrides)
 
 
 @dataclass
