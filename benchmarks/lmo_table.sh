@@ -11,8 +11,11 @@ mkdir -p "$RUNS"
 ev() { local out=$1; shift; $H evaluate --dataset "$DATA" --pairs "$RUNS/pairs.csv" --out "$RUNS/$out" --no-progress "$@"; }
 ev sift_oracle_oracle --method sift --crop oracle --mask oracle
 ev xfeat_oracle_oracle --method xfeat --crop oracle --mask oracle
+ev xfeat_norefine_oracle_oracle --method xfeat --crop oracle --mask oracle --set refine.method=none
 ck=(); [ -n "$CKPT" ] && ck=(--checkpoint "$CKPT")
 ev horyon_oracle_oracle --method horyon "${ck[@]}" --crop oracle --mask oracle
+ev horyon_dense_oracle_oracle --method horyon "${ck[@]}" --crop oracle --mask oracle --set correspondences.sparse=none
+ev horyon_norefine_oracle_oracle --method horyon "${ck[@]}" --crop oracle --mask oracle --set refine.method=none
 ev horyon_oracle_predicted --method horyon "${ck[@]}" --crop oracle --mask predicted
 ev horyon_self_predicted --method horyon "${ck[@]}" --crop self --mask predicted
 for p in generic no_name misleading; do

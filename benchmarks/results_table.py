@@ -27,7 +27,10 @@ def _run_name(crop: str, ptype: str) -> str:
 # (OUTDIR name, method label, crop, mask, prompt type)
 ROWS = [
     ("sift_oracle_oracle", "SIFT†", "oracle", "oracle", "standard"),
+    ("xfeat_norefine_oracle_oracle", "XFeat†, no ICP", "oracle", "oracle", "standard"),
     ("xfeat_oracle_oracle", "XFeat†", "oracle", "oracle", "standard"),
+    ("horyon_norefine_oracle_oracle", "Horyon-lite, no ICP", "oracle", "oracle", "standard"),
+    ("horyon_dense_oracle_oracle", "Horyon-lite, dense matches only", "oracle", "oracle", "standard"),
     ("horyon_oracle_oracle", "Horyon-lite", "oracle", "oracle", "standard"),
     ("horyon_oracle_predicted", "Horyon-lite", "oracle", "predicted", "standard"),
     *((_run_name("self", p), "Horyon-lite", "self", "predicted", p) for p in PROMPT_TYPES),
@@ -123,10 +126,15 @@ def main() -> int:
             "ADD(S)-0.1d and mIoU of the predicted masks over both views, all in percent; a failed pair "
             "scores 0 and is counted. Depth is rendered from the ground truth (see the dataset README). "
             "Made by `benchmarks/lmo_table.sh` then `python benchmarks/results_table.py RUNS`. Every method runs "
-            "with the package defaults (Horyon-lite: the shipped checkpoint, matches in both directions, no cap, "
-            "1024 registration seeds; docs/MODEL_CARD.md, \"Inference settings\"; every method: inlier threshold "
-            "10 mm, at most a tenth of the object's extent, docs/REGISTRATION.md). Seconds per pair are wall times of "
-            "runs that may have shared the 2 CPUs with other runs; `horyon bench pipeline` measures speed.",
+            "with the package defaults (Horyon-lite: the shipped checkpoint, dense matches in both directions without "
+            "a cap plus XFeat† matches inside the same masks, 1024 registration seeds; docs/MODEL_CARD.md, "
+            "\"Inference settings\" and \"Sparse matches added\"; every method: inlier threshold 10 mm, at most a "
+            "tenth of the object's extent, then point-to-plane ICP on the masked depth of both views wherever a mask "
+            "is known, docs/REGISTRATION.md). Rows marked \"no ICP\" set `refine.method=none` (the pipeline before "
+            "the refinement); \"dense matches only\" sets `correspondences.sparse=none`. Because lmo-s2's object "
+            "depth is rendered, the refinement gains more here than it can on sensor depth (docs/REGISTRATION.md). "
+            "Seconds per pair are wall times of runs that shared the 2 CPUs with other runs; `horyon bench "
+            "pipeline` measures speed.",
             "",
             table,
             "",

@@ -3,9 +3,10 @@
 Floors are the measured scores less a margin (registration is seeded, so reruns are identical;
 the margin absorbs small numeric differences between machines):
 
-* the demo sample's 2 pairs (synthetic, shipped, never skips): AR 83.0, ADD(S) 100 → floor 70 / 100;
+* the demo sample's 2 pairs (synthetic, shipped, never skips): AR 86.2, ADD(S) 100 → floor 70 / 100;
 * 40 fixed lmo-s2 pairs (``tests/data/lmo_s2_regression_pairs.csv``, the first 40 of the table's
-  500): AR 63.1 (XFeat† 56.3 on the same pairs) → floor 58.
+  500): AR 73.9 (XFeat† 70.3 through the same pipeline, 56.3 without the ICP refinement) → floor 68.
+  Before the added XFeat† matches and the refinement the default scored 63.1 here.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ def test_default_method_on_the_demo_pairs(tmp_path: Path) -> None:
         models="models", progress=False,
     ))
     assert result["n_failed"] == 0
-    assert result["AR"] >= 70.0, f"demo pairs AR {result['AR']:.1f} < floor 70 (was 83.0)"
+    assert result["AR"] >= 70.0, f"demo pairs AR {result['AR']:.1f} < floor 70 (was 86.2)"
     assert result["ADD"] == 100.0
 
 
@@ -38,4 +39,4 @@ def test_default_method_on_fixed_lmo_pairs(tmp_path: Path, lmo_s2_root: Path) ->
         dataset=lmo_s2_root, pairs=LMO_PAIRS, out=tmp_path / "run", method=DEFAULT_METHOD, progress=False,
     ))
     assert result["n_pairs"] == 40
-    assert result["AR"] >= 58.0, f"lmo-s2 regression pairs AR {result['AR']:.1f} < floor 58 (was 63.1)"
+    assert result["AR"] >= 68.0, f"lmo-s2 regression pairs AR {result['AR']:.1f} < floor 68 (was 73.9)"

@@ -84,7 +84,7 @@ def stage(tmp_path_factory) -> HoryonCorrespondences:
     torch.manual_seed(0)
     cfg = HoryonConfig(crop_size=64, fusion_dim=32, fusion_layers=1, fusion_heads=2, fusion_ffn_dim=32, decoder_channels=(16, 16, 16), feature_dim=16)
     path = HoryonModel(cfg).save(tmp_path_factory.mktemp("ckpt") / "tiny.safetensors")
-    return HoryonCorrespondences(checkpoint=path, mu_t=0.25, max_matches=300)
+    return HoryonCorrespondences(checkpoint=path, mu_t=0.25, max_matches=300, sparse="none")  # the dense matcher alone
 
 
 def _view(size: int, seed: int, mask: np.ndarray | None = None) -> CropView:

@@ -111,7 +111,7 @@ def test_cli_success_writes_result_and_refuses_to_overwrite(files, tmp_path, cap
     assert res["success"] and res["n_inliers"] > 0 and res["reason"] == ""
     np.testing.assert_allclose(np.array(res["T_a2q_m"]), np.eye(4), atol=1e-6)
     assert np.array(res["T_a2q_mm"]).shape == (4, 4)
-    assert set(res["timings_s"]) == {"localise", "crop", "correspond", "lift", "register"}
+    assert set(res["timings_s"]) == {"localise", "crop", "correspond", "lift", "register", "refine"}
     assert len(res["matches"]["anchor_uv"]) == res["n_matches"] == len(res["matches"]["inlier"])
     before = out.read_bytes()
     assert main(cli(files, "--out", str(out), "--crop", "none")) == 2

@@ -71,7 +71,7 @@ def test_matches_land_on_the_true_full_image_pixels(crop_size):
     np.testing.assert_array_equal(est.matches_anchor_uv, MARKERS_A)
     np.testing.assert_array_equal(est.matches_query_uv, MARKERS_Q)
     assert est.n_matches == len(MARKERS_A)
-    assert set(est.timings_s) == {"localise", "crop", "correspond", "lift", "register"}
+    assert set(est.timings_s) == {"localise", "crop", "correspond", "lift", "register", "refine"}
 
 
 def test_lifted_points_use_full_image_depth_and_K():

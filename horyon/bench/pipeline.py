@@ -18,15 +18,16 @@ from horyon.pipeline.arguments import add_overrides_and_device, check_device
 
 NAME = "pipeline"
 HELP = "median seconds per anchor/query pair for each method and stage (oracle crop + mask, or --crop self)"
-TARGET_S = {("xfeat", "oracle"): 0.2, ("horyon", "self"): 1.0}  # seconds per pair
+TARGET_S = {("xfeat", "oracle"): 0.2, ("horyon", "oracle"): 0.5, ("horyon", "self"): 1.0}  # seconds per pair
 VARIANTS = {
     "sift": ("sift", []),
     "xfeat": ("xfeat", []),
     "xfeat-lighterglue": ("xfeat", ["correspondences.matcher=lighterglue"]),
     "horyon": ("horyon", []),  # the shipped checkpoint with the default matching and registration
-    # the paper's matching rule (anchor -> query, C = 2000) and the former 32 SC² seeds (docs/MODEL_CARD.md)
+    "horyon-dense": ("horyon", ["correspondences.sparse=none"]),  # without the added XFeat matches
+    # the paper's matching rule (anchor -> query, C = 2000, dense only) and the former 32 SC² seeds (docs/MODEL_CARD.md)
     "horyon-paper-rule": ("horyon", ["correspondences.max_matches=2000", "correspondences.both_directions=false",
-                                     "registration.max_seeds=32"]),
+                                     "correspondences.sparse=none", "registration.max_seeds=32"]),
 }
 
 

@@ -174,6 +174,7 @@ def result_dict(estimate, args: argparse.Namespace, crop: str, mask: str) -> dic
         "n_inliers": int(estimate.n_inliers),
         "inlier_threshold_m": estimate.inlier_threshold_m,
         "low_confidence": estimate.low_confidence,
+        "refined": bool(estimate.refined),
         "timings_s": {k: round(float(v), 6) for k, v in estimate.timings_s.items()},
         "boxes_xywh": None if estimate.boxes is None else {"anchor": list(estimate.boxes[0]), "query": list(estimate.boxes[1])},
         "matches": {

@@ -1,7 +1,7 @@
 """The contract between the pose pipeline, its callers (CLI, evaluation) and its stages.
 
 Stage flow: localise (full image → :class:`Localisation`) → crop (:class:`CropView`) → correspond
-(:class:`CropMatches`) → mask filter → lift → register (:class:`PoseEstimate`). Every stage
+(:class:`CropMatches`) → mask filter → lift → register → refine (:class:`PoseEstimate`). Every stage
 imports these types from here, never from the pipeline that assembles them.
 
 Poses here are T_A→Q, 4×4 float64, translation in **metres** (depth is metres).
@@ -48,6 +48,7 @@ class PoseEstimate:
     inliers: np.ndarray | None = None  # (N,) bool
     boxes: tuple | None = None  # (anchor box, query box) used for the crops, full-image xywh
     inlier_threshold_m: float | None = None  # the registration's inlier distance, metres
+    refined: bool = False  # the pose was refined on the masked depth (ICP) after the registration
     timings_s: dict[str, float] = field(default_factory=dict)
 
     @classmethod
@@ -111,6 +112,8 @@ class CropMatches:
     scores: np.ndarray  # (N,) float, higher = better
     mask_anchor: np.ndarray | None = None  # (S, S) bool predicted by the stage, None = not predicted
     mask_query: np.ndarray | None = None
+    weights: np.ndarray | None = None  # (N,) ≥ 0 weight in the registration's least-squares fits, None = equal
+    sources: np.ndarray | None = None  # (N,) int: which matcher found each match (0 dense, 1 sparse), None = one
 
 
 class Correspondences(Protocol):

@@ -65,11 +65,19 @@ class HoryonMatchConfig:
         max_matches: C, the most matches returned; None = every pair within ``mu_t``.
         mask_threshold: predicted mask = sigmoid(logits) > this.
         both_directions: also match each query pixel to its nearest anchor pixel.
+        sparse: ``"xfeat"`` adds XFeat† matches found inside the same masks (the oracle masks when
+            given, else the predicted ones) to the dense matches (:mod:`horyon.correspond.hybrid`);
+            ``"none"`` keeps the dense matches only (the paper's rule).
+        sparse_crop_px: side of the crop the sparse matcher sees (the same square window).
+        sparse_weight: weight of each sparse match in the registration's least-squares fits
+            (dense matches weigh 1); hypotheses are still ranked by their inlier count.
 
     The paper matches anchor → query only and keeps C = 2000 of a 192×192 map; ``max_matches=2000,
-    both_directions=False`` is that rule. Horyon-lite's 96×96 map holds about 4,000 masked pixels
-    per view at ~5–10 % inliers, and every cap lost pose accuracy on lmo-s2 while the union of both
-    directions gained (docs/MODEL_CARD.md, "Inference settings"), hence these defaults.
+    both_directions=False, sparse="none"`` is that rule. Horyon-lite's 96×96 map holds about 4,000
+    masked pixels per view at ~5–10 % inliers, and every cap lost pose accuracy on lmo-s2 while the
+    union of both directions gained; the XFeat matches added inside the masks gained on lmo-s2 and
+    on unseen synthetic objects, more with predicted masks (docs/MODEL_CARD.md, "Inference
+    settings" and "Sparse matches added"), hence these defaults.
     """
 
     checkpoint: str | None = None
@@ -77,3 +85,6 @@ class HoryonMatchConfig:
     max_matches: int | None = None
     mask_threshold: float = 0.5
     both_directions: bool = True
+    sparse: str = "xfeat"
+    sparse_crop_px: int = 256
+    sparse_weight: float = 1.0

@@ -1,6 +1,7 @@
 """Horyon-lite as a correspond stage: each crop goes through the model, and the pixels inside the
 object masks (predicted, or the oracle hint masks when the pipeline gives them) are matched densely
-(:func:`~horyon.match.dense.match_dense_features`)."""
+(:func:`~horyon.match.dense.match_dense_features`); with ``sparse="xfeat"`` XFeat† matches inside
+the same masks are added (:mod:`horyon.correspond.hybrid`)."""
 
 from __future__ import annotations
 
@@ -12,11 +13,15 @@ import torch
 
 from horyon.core.config import with_overrides
 from horyon.core.contracts import CropMatches, CropView
-from horyon.correspond.config import HoryonMatchConfig
+from horyon.correspond.config import HoryonMatchConfig, XFeatConfig
+from horyon.correspond.hybrid import concatenate_matches, sparse_matches_in_masks
 from horyon.errors import HoryonInputError
 from horyon.match.dense import grid_to_crop_uv, match_dense_features, resample_mask_nearest
 from horyon.model import load_model
 from horyon.weights import default_checkpoint_path
+
+
+SPARSE_METHODS = ("none", "xfeat")
 
 
 class HoryonCorrespondences:
@@ -49,6 +54,19 @@ class HoryonCorrespondences:
         self.max_matches = None if cfg.max_matches is None else int(cfg.max_matches)
         self.both_directions = bool(cfg.both_directions)
         self.crop_size = int(model.config.crop_size)
+        if cfg.sparse not in SPARSE_METHODS:
+            raise HoryonInputError(f"horyon sparse must be one of {list(SPARSE_METHODS)}, got {cfg.sparse!r}")
+        if int(cfg.sparse_crop_px) < 32:
+            raise HoryonInputError(f"horyon sparse_crop_px must be at least 32 pixels, got {cfg.sparse_crop_px}")
+        self.sparse_crop_px = int(cfg.sparse_crop_px)
+        if not (np.isfinite(cfg.sparse_weight) and cfg.sparse_weight > 0):
+            raise HoryonInputError(f"horyon sparse_weight must be a positive number, got {cfg.sparse_weight}")
+        self.sparse_weight = float(cfg.sparse_weight)
+        self.sparse = None
+        if cfg.sparse == "xfeat":
+            from horyon.correspond.xfeat import XFeatCorrespondences
+
+            self.sparse = XFeatCorrespondences(XFeatConfig(restrict_to_mask=True), device=device)
 
     def _image_tensor(self, view: CropView) -> torch.Tensor:
         rgb = np.asarray(view.rgb)
@@ -74,10 +92,15 @@ class HoryonCorrespondences:
             both_directions=self.both_directions,
         )
         size_a, size_q = anchor.rgb.shape[0], query.rgb.shape[0]
-        return CropMatches(
+        dense = CropMatches(
             uv_anchor=grid_to_crop_uv(m.idx_a, h, w, size_a),
             uv_query=grid_to_crop_uv(m.idx_q, h, w, size_q),
             scores=(1.0 - m.distance).cpu().numpy().astype(np.float64),
             mask_anchor=resample_mask_nearest(predicted[0], size_a, size_a),
             mask_query=resample_mask_nearest(predicted[1], size_q, size_q),
         )
+        if self.sparse is None:
+            return dense
+        mask_a = anchor.mask if anchor.mask is not None else dense.mask_anchor
+        mask_q = query.mask if query.mask is not None else dense.mask_query
+        return concatenate_matches(dense, sparse_matches_in_masks(self.sparse, anchor, query, mask_a, mask_q, self.sparse_crop_px), self.sparse_weight)

@@ -14,6 +14,7 @@ key                    meaning
 ``mask``               ``auto``, ``oracle``, ``predicted`` or ``none``
 ``crop.*``             ``size_px`` (None: the stage's native size), ``margin``, ``border``
 ``registration.*``     ``method``, ``inlier_threshold_m``, ``min_inliers``, ``seed``, its options
+``refine.*``           ``method`` (``icp``, ``none``) and its options (``voxel_m``, ``stages``, ...)
 ``min_matches``        fewer lifted matches than this is a failure ("too few matches")
 ``device``             torch device of every network stage
 =====================  ==========================================================================
@@ -32,6 +33,7 @@ from horyon.pipeline.registry import (
     MASK_MODES,
     correspondences_options_type,
     localiser_options_type,
+    refine_options_type,
     registration_options_type,
 )
 
@@ -113,6 +115,31 @@ class RegistrationConfig(MethodOptions):
 
 
 @dataclass
+class RefineConfig(MethodOptions):
+    """Refinement of the registered pose on the object's masked depth in both views
+    (:func:`horyon.registration.icp.refine_icp`). The masks are those the matches were filtered
+    with (oracle or predicted), else the ones the method predicted (Horyon-lite with mask mode
+    ``none``); a method without masks (SIFT†, XFeat† with mask ``none``) leaves the pose unrefined.
+
+    Attributes:
+        method: "icp" (point-to-plane ICP from the registration's inlier threshold) or "none".
+        per_source: when the matches come from several matchers (Horyon-lite's dense matches and
+            the XFeat† ones added to them), also register each matcher's matches on their own, refine
+            every pose and keep the one that fits the object's depth best (highest ICP fitness; the
+            union wins ties). Without refinement only the union is registered.
+        options: the method's options dataclass (:class:`~horyon.registration.icp.IcpOptions`).
+    """
+
+    method: str = "icp"
+    per_source: bool = True
+    options: Any = None
+
+    @staticmethod
+    def options_type(method: str) -> type | None:
+        return refine_options_type(method)
+
+
+@dataclass
 class PipelineConfig:
     """Which stage runs, with which options (see the module doc for the keys)."""
 
@@ -121,6 +148,7 @@ class PipelineConfig:
     mask: str = AUTO
     crop: CropConfig = field(default_factory=CropConfig)
     registration: RegistrationConfig = field(default_factory=RegistrationConfig)
+    refine: RefineConfig = field(default_factory=RefineConfig)
     min_matches: int = 5
     device: str = "cpu"
 

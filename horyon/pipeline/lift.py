@@ -20,6 +20,8 @@ class LiftedMatches:
     points_anchor_m: np.ndarray  # (M, 3) float64 anchor camera frame, metres
     points_query_m: np.ndarray  # (M, 3) float64 query camera frame, metres
     scores: np.ndarray  # (M,)
+    weights: np.ndarray | None = None  # (M,) registration weights, None = equal
+    sources: np.ndarray | None = None  # (M,) int matcher of each match, None = one matcher
 
 
 def crop_uv_to_full_pixels(crop: SquareCrop, uv_crop: np.ndarray) -> np.ndarray:
@@ -58,9 +60,16 @@ def in_mask(mask: np.ndarray | None, pixels: np.ndarray) -> np.ndarray:
 
 
 def lift_pixel_matches(
-    pixels_anchor: np.ndarray, pixels_query: np.ndarray, scores: np.ndarray, anchor: RGBDFrame, query: RGBDFrame
+    pixels_anchor: np.ndarray,
+    pixels_query: np.ndarray,
+    scores: np.ndarray,
+    anchor: RGBDFrame,
+    query: RGBDFrame,
+    weights: np.ndarray | None = None,
+    sources: np.ndarray | None = None,
 ) -> LiftedMatches:
-    """Back-project matched full-image pixels with each frame's depth and K; drop pairs without valid depth."""
+    """Back-project matched full-image pixels with each frame's depth and K; drop pairs without valid
+    depth (``scores`` and the optional ``weights`` and ``sources`` follow their rows)."""
     pa, ka = backproject_pixels(pixels_anchor, anchor.depth_m, anchor.intrinsics.K)
     pq, kq = backproject_pixels(pixels_query, query.depth_m, query.intrinsics.K)
     both = ka & kq
@@ -71,7 +80,16 @@ def lift_pixel_matches(
         points_anchor_m=pa[both[ka]],
         points_query_m=pq[both[kq]],
         scores=np.asarray(scores)[both],
+        weights=None if weights is None else np.asarray(weights, dtype=np.float64)[both],
+        sources=None if sources is None else np.asarray(sources, dtype=np.int64)[both],
     )
+
+
+def mask_points_m(frame: RGBDFrame, mask: np.ndarray) -> np.ndarray:
+    """(M, 3) float64 camera points (metres) of every pixel of the (H, W) bool ``mask`` that has valid depth."""
+    v, u = np.nonzero(np.asarray(mask, dtype=bool))
+    points, _ = backproject_pixels(np.stack([u, v], axis=1), frame.depth_m, frame.intrinsics.K)
+    return points
 
 
 def object_extent_m(points_m: np.ndarray, low: float = 5.0, high: float = 95.0) -> float:

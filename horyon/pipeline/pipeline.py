@@ -1,4 +1,4 @@
-"""The pose estimator: localise → crop → correspond → mask filter → lift → register.
+"""The pose estimator: localise → crop → correspond → mask filter → lift → register → refine.
 
 Every stage is looked up by name (:mod:`horyon.pipeline.registry`) from the typed
 :class:`~horyon.pipeline.config.PipelineConfig`; nothing here is specific to a baseline or to the
@@ -17,11 +17,18 @@ from horyon.core.contracts import Correspondences, CropView, Localisation, Local
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import SquareCrop, box_from_mask, square_crop_from_box
 from horyon.pipeline.config import DEFAULT_CROP_SIZE_PX, PipelineConfig
-from horyon.pipeline.lift import crop_mask_to_full, crop_uv_to_full_pixels, in_mask, lift_pixel_matches, object_extent_m
+from horyon.pipeline.lift import (
+    crop_mask_to_full,
+    crop_uv_to_full_pixels,
+    in_mask,
+    lift_pixel_matches,
+    mask_points_m,
+    object_extent_m,
+)
 from horyon.pipeline.registry import AUTO, make_correspondences, make_localiser
 from horyon.core.frame import RGBDFrame
 
-STAGES = ("localise", "crop", "correspond", "lift", "register")
+STAGES = ("localise", "crop", "correspond", "lift", "register", "refine")
 
 Box = tuple[float, float, float, float]
 
@@ -110,6 +117,23 @@ class PoseEstimator:
         elif mask_mode == "oracle":
             raise HoryonInputError(f"{role} ({frame.name}): mask mode 'oracle' needs a mask for this view (or use mask 'none')")
         return ""
+
+    def _register(self, lifted, subset: np.ndarray | None, threshold_m: float):
+        """The registration of the lifted matches (``subset``: a bool selection, None: all)."""
+        from horyon.registration import register
+
+        reg_cfg = self.config.registration
+        pick = slice(None) if subset is None else subset
+        return register(
+            lifted.points_anchor_m[pick],
+            lifted.points_query_m[pick],
+            method=reg_cfg.method,
+            inlier_threshold_m=threshold_m,
+            weights=None if lifted.weights is None else lifted.weights[pick],
+            seed=reg_cfg.seed,
+            min_inliers=reg_cfg.min_inliers,
+            options=reg_cfg.options,
+        )
 
     def _localise(self, localiser: Localiser, frame: RGBDFrame, prompt: str, hint: ViewHint, role: str) -> Localisation:
         try:
@@ -205,7 +229,9 @@ class PoseEstimator:
             pix_q = crop_uv_to_full_pixels(view_q.crop, cm.uv_query)
             keep = in_mask(filters[0], pix_a) & in_mask(filters[1], pix_q)
             n_in_mask = int(keep.sum())
-            lifted = lift_pixel_matches(pix_a[keep], pix_q[keep], np.asarray(cm.scores)[keep], anchor, query)
+            weights = None if cm.weights is None else np.asarray(cm.weights, dtype=np.float64)[keep]
+            sources = None if cm.sources is None else np.asarray(cm.sources)[keep]
+            lifted = lift_pixel_matches(pix_a[keep], pix_q[keep], np.asarray(cm.scores)[keep], anchor, query, weights, sources)
         n = len(lifted.scores)
         matches = dict(matches_anchor_uv=lifted.pixels_anchor, matches_query_uv=lifted.pixels_query, n_matches=n)
         if n < cfg.min_matches:
@@ -214,8 +240,6 @@ class PoseEstimator:
             else:
                 reason = f"too few matches: {n} (need {cfg.min_matches}; {len(cm.scores)} before the mask filter)"
             return PoseEstimate.failure(reason, inliers=np.zeros(n, dtype=bool), **matches, **common)
-
-        from horyon.registration import register
 
         reg_cfg = cfg.registration
         threshold_m = reg_cfg.inlier_threshold_m
@@ -227,20 +251,44 @@ class PoseEstimator:
                 threshold_m = min(threshold_m, reg_cfg.threshold_cap_fraction * extent_m)
             if not threshold_m > 0:
                 return PoseEstimate.failure("the matches have no 3D extent (all at one point)", **matches, **common)
-        with _timed(timings, "register"):
-            reg = register(
-                lifted.points_anchor_m,
-                lifted.points_query_m,
-                method=reg_cfg.method,
-                inlier_threshold_m=threshold_m,
-                seed=reg_cfg.seed,
-                min_inliers=reg_cfg.min_inliers,
-                options=reg_cfg.options,
-            )
-        inliers = np.asarray(reg.inliers, dtype=bool)
+        # the object's pixels: the masks that filtered the matches, else the masks the method predicted
+        surface = filters if filters[0] is not None and filters[1] is not None else (pred_a, pred_q)
+        clouds = None
+        if cfg.refine.method == "icp" and surface[0] is not None and surface[1] is not None:
+            from horyon.registration.icp import object_clouds
+
+            with _timed(timings, "refine"):
+                clouds = object_clouds(mask_points_m(anchor, surface[0]), mask_points_m(query, surface[1]), cfg.refine.options)
+        subsets: list[np.ndarray | None] = [None]  # None: all matches
+        if clouds is not None and cfg.refine.per_source and lifted.sources is not None:
+            for source in np.unique(lifted.sources):
+                subset = lifted.sources == source
+                if cfg.min_matches <= int(subset.sum()) < n:
+                    subsets.append(subset)
+        reg, T_a2q_m, refined, best_fitness = None, np.eye(4), False, -1.0
+        for subset in subsets:
+            with _timed(timings, "register"):
+                candidate = self._register(lifted, subset, threshold_m)
+            if not candidate.success:
+                reg = reg or candidate  # the union's failure is the one reported when nothing succeeds
+                continue
+            T, accepted, fitness = np.asarray(candidate.transform, dtype=np.float64), False, 0.0
+            if clouds is not None:
+                from horyon.registration.icp import refine_on_clouds
+
+                with _timed(timings, "refine"):
+                    icp = refine_on_clouds(clouds, T, threshold_m)
+                T, accepted, fitness = icp.T_a2q_m, icp.accepted, icp.fitness
+            if reg is None or not reg.success or fitness > best_fitness:
+                reg, T_a2q_m, refined, best_fitness = candidate, T, accepted, fitness
+                inliers = np.zeros(n, dtype=bool)
+                inliers[slice(None) if subset is None else subset] = np.asarray(candidate.inliers, dtype=bool)
+        if not reg.success:
+            inliers = np.asarray(reg.inliers, dtype=bool)
         return PoseEstimate(
-            T_a2q_m=np.asarray(reg.transform, dtype=np.float64) if reg.success else np.eye(4),
+            T_a2q_m=T_a2q_m,
             success=bool(reg.success),
+            refined=refined,
             reason="" if reg.success else f"registration failed: {reg.reason}",
             n_inliers=int(inliers.sum()),
             inliers=inliers,

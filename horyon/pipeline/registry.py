@@ -109,6 +109,16 @@ def registration_options_type(name: str) -> type | None:
     return OPTIONS[name]
 
 
+def refine_options_type(name: str) -> type | None:
+    """The options dataclass of pose refinement ``name`` (None for ``none``), from
+    :data:`horyon.registration.icp.REFINE_OPTIONS`."""
+    from horyon.registration.icp import REFINE_OPTIONS
+
+    if name not in REFINE_OPTIONS:
+        raise HoryonInputError(f"unknown refinement {name!r}; expected one of {sorted(REFINE_OPTIONS)}")
+    return REFINE_OPTIONS[name]
+
+
 def _build(entry: StageEntry, what: str, options: Any, runtime: dict[str, Any]) -> Any:
     factory = resolve(entry.factory, what)
     kwargs = {k: v for k, v in runtime.items() if k in entry.runtime}

@@ -1,0 +1,187 @@
+"""Pose refinement on the object's masked depth (horyon.registration.icp) and its place in the pipeline."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from horyon.errors import HoryonInputError
+from horyon.pipeline import pipeline_config
+from horyon.registration.icp import IcpOptions, refine_icp
+
+
+def _pose(rotvec_deg, t_m) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.radians(rotvec_deg)).as_matrix()
+    T[:3, 3] = t_m
+    return T
+
+
+def _object_points(n: int = 4000, seed: int = 0) -> np.ndarray:
+    """Points on a bumpy, non-symmetric surface patch of ~10 cm at 0.8 m (metres)."""
+    rng = np.random.default_rng(seed)
+    xy = rng.uniform(-0.05, 0.05, (n, 2))
+    z = 0.8 + 0.02 * np.sin(40 * xy[:, 0]) * np.cos(25 * xy[:, 1]) + 0.3 * xy[:, 0] ** 2
+    return np.c_[xy, z]
+
+
+def _rotation_deg(T: np.ndarray, T_ref: np.ndarray) -> float:
+    return float(np.degrees(Rotation.from_matrix(T[:3, :3] @ T_ref[:3, :3].T).magnitude()))
+
+
+def test_icp_corrects_a_registration_error_of_millimetres() -> None:
+    a = _object_points()
+    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
+    q = a @ T_true[:3, :3].T + T_true[:3, 3]
+    c = a.mean(0)  # about 1° about the object's centre and 3–4 mm: every point moves by less than 10 mm
+    off = _pose([0.8, -0.5, 0.6], [0.003, -0.002, 0.002])
+    off[:3, 3] += c - off[:3, :3] @ c
+    T_start = T_true @ off
+    res = refine_icp(a, q, T_start, max_distance_m=0.01)
+    assert res.accepted and res.reason == "" and res.fitness > 0.9
+    assert np.linalg.norm(res.T_a2q_m[:3, 3] - T_true[:3, 3]) < 5e-4
+    assert _rotation_deg(res.T_a2q_m, T_true) < 0.2
+    assert res.T_a2q_m.dtype == np.float64 and res.T_a2q_m.shape == (4, 4)
+
+
+def test_icp_keeps_the_start_when_it_cannot_help() -> None:
+    a = _object_points()
+    T = _pose([0, 0, 0], [0.0, 0.0, 0.0])
+    few = refine_icp(a[:10], a[:10], T, 0.01)
+    assert not few.accepted and "too few" in few.reason and np.array_equal(few.T_a2q_m, T)
+    # the query surface lies beyond d everywhere: no correspondence, nothing to gain
+    far = refine_icp(a, a + [0.0, 0.0, 0.05], T, 0.01)
+    assert far.fitness == 0.0 and np.allclose(far.T_a2q_m, T)
+
+
+@pytest.mark.parametrize(
+    "kwargs, match",
+    [
+        ({"T_a2q_m": np.full((4, 4), np.nan)}, "finite 4x4"),
+        ({"T_a2q_m": np.eye(3)}, "finite 4x4"),
+        ({"max_distance_m": 0.0}, "max_distance_m"),
+    ],
+)
+def test_bad_arguments_are_refused(kwargs, match) -> None:
+    args = {"points_a_m": _object_points(100), "points_q_m": _object_points(100), "T_a2q_m": np.eye(4), "max_distance_m": 0.01}
+    with pytest.raises(HoryonInputError, match=match):
+        refine_icp(**{**args, **kwargs})
+
+
+def test_options_are_checked_and_reachable_from_the_pipeline_config() -> None:
+    with pytest.raises(HoryonInputError, match="voxel_m"):
+        IcpOptions(voxel_m=0.0)
+    with pytest.raises(HoryonInputError, match="stages"):
+        IcpOptions(stages=0)
+    cfg = pipeline_config(overrides=["refine.stages=3", "refine.voxel_m=0.004"])
+    assert cfg.refine.method == "icp" and cfg.refine.options == IcpOptions(voxel_m=0.004, stages=3)
+    assert pipeline_config(overrides=["refine.method=none"]).refine.options is None
+    with pytest.raises(HoryonInputError, match="refinement"):
+        pipeline_config(overrides=["refine.method=gicp"])
+
+
+def test_the_pipeline_refines_on_the_masked_depth_and_not_without(monkeypatch) -> None:
+    import horyon.registration.icp as icp
+    from horyon.cli.demo import DEMO_SPLIT, demo_data_dir
+    from horyon.data.bop import BopDataset
+    from horyon.data.pairs import read_pairs
+    from horyon.pipeline import PoseEstimator
+
+    root = demo_data_dir()
+    ds = BopDataset(root, split=DEMO_SPLIT, models="models")
+    p = read_pairs(root / "pairs.csv")[0]
+    frames = ds.frame(p.scene_a, p.im_a), ds.frame(p.scene_q, p.im_q)
+    masks = ds.mask(p.scene_a, p.im_a, p.inst_a), ds.mask(p.scene_q, p.im_q, p.inst_q)
+    calls = []
+    refined_pose = _pose([1, 2, 3], [0.1, 0.2, 0.3])
+
+    def fake_clouds(points_a_m, points_q_m, options=None):
+        return (len(points_a_m), len(points_q_m), options)
+
+    def fake_refine(clouds, T_a2q_m, max_distance_m):
+        calls.append((*clouds, max_distance_m))
+        return icp.IcpResult(refined_pose, 0.9, 0.001, True)
+
+    monkeypatch.setattr(icp, "object_clouds", fake_clouds)
+    monkeypatch.setattr(icp, "refine_on_clouds", fake_refine)
+
+    def estimate(mask_mode: str, overrides: list[str]):
+        config = pipeline_config("xfeat", "box", mask_mode, overrides)
+        return PoseEstimator(config)(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
+
+    refined = estimate("oracle", ["refine.stages=3"])
+    n_a, n_q, options, distance = calls[0]
+    assert refined.success and refined.refined and np.array_equal(refined.T_a2q_m, refined_pose)
+    # every masked pixel with depth, the registration's inlier threshold, the configured options
+    assert n_a == int((masks[0] & (frames[0].depth_m > 0)).sum()) and n_q == int((masks[1] & (frames[1].depth_m > 0)).sum())
+    assert distance == refined.inlier_threshold_m and options.stages == 3
+    plain, unmasked = estimate("oracle", ["refine.method=none"]), estimate("none", [])
+    assert len(calls) == 1  # neither of these refines: one was told not to, the other has no mask
+    assert plain.success and not plain.refined and not unmasked.refined
+    assert np.array_equal(plain.inliers, refined.inliers)
+
+    # a method that predicts masks is refined on them when mask mode "none" filters nothing
+    from horyon.correspond.xfeat import XFeatCorrespondences
+
+    class PredictsWholeCrop(XFeatCorrespondences):
+        predicts_masks = True
+
+        def __call__(self, anchor, query, prompt):
+            m = super().__call__(anchor, query, prompt)
+            m.mask_anchor, m.mask_query = np.ones(anchor.rgb.shape[:2], bool), np.ones(query.rgb.shape[:2], bool)
+            return m
+
+    config = pipeline_config("xfeat", "box", "none", [])
+    est = PoseEstimator(config, correspondences=PredictsWholeCrop())(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
+    assert est.refined and len(calls) == 2
+    assert calls[1][0] == int((est.mask_anchor & (frames[0].depth_m > 0)).sum())
+
+
+def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeypatch) -> None:
+    import horyon.registration.icp as icp
+    from horyon.cli.demo import DEMO_SPLIT, demo_data_dir
+    from horyon.correspond.xfeat import XFeatCorrespondences
+    from horyon.data.bop import BopDataset
+    from horyon.data.pairs import read_pairs
+    from horyon.pipeline import PoseEstimator
+    from horyon.registration.result import RegistrationResult
+
+    class TwoSources(XFeatCorrespondences):
+        def __call__(self, anchor, query, prompt):  # every match twice: as source 0 and as source 1
+            m = super().__call__(anchor, query, prompt)
+            m.uv_anchor, m.uv_query = np.r_[m.uv_anchor, m.uv_anchor], np.r_[m.uv_query, m.uv_query]
+            m.scores, m.sources = np.r_[m.scores, m.scores], np.repeat([0, 1], len(m.scores))
+            return m
+
+    poses = {"all": _pose([0, 0, 1], [0, 0, 0]), 0: _pose([0, 0, 2], [0, 0, 0]), 1: _pose([0, 0, 3], [0, 0, 0])}
+    fitness = {1: 0.5, 2: 0.4, 3: 0.9}  # by the pose's rotation angle in degrees: source 1 fits best
+
+    def fake_register(self, lifted, subset, threshold_m):
+        key = "all" if subset is None else int(lifted.sources[subset][0])
+        n = len(lifted.scores) if subset is None else int(subset.sum())
+        return RegistrationResult(poses[key], np.ones(n, bool), True, "", n, "sc2")
+
+    def fake_refine(clouds, T_a2q_m, max_distance_m):
+        return icp.IcpResult(T_a2q_m, fitness[round(_rotation_deg(T_a2q_m, np.eye(4)))], 0.001, True)
+
+    monkeypatch.setattr(PoseEstimator, "_register", fake_register)
+    monkeypatch.setattr(icp, "refine_on_clouds", fake_refine)
+    root = demo_data_dir()
+    ds = BopDataset(root, split=DEMO_SPLIT, models="models")
+    p = read_pairs(root / "pairs.csv")[0]
+    frames = ds.frame(p.scene_a, p.im_a), ds.frame(p.scene_q, p.im_q)
+    masks = ds.mask(p.scene_a, p.im_a, p.inst_a), ds.mask(p.scene_q, p.im_q, p.inst_q)
+
+    def estimate(overrides: list[str]):
+        estimator = PoseEstimator(pipeline_config("xfeat", "box", "oracle", overrides), correspondences=TwoSources())
+        return estimator(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
+
+    best = estimate([])
+    assert np.array_equal(best.T_a2q_m, poses[1])
+    half = best.n_matches // 2  # the inliers are source 1's, at its rows of the full match list
+    assert not best.inliers[:half].any() and best.inliers[half:].all() and best.n_inliers == half
+    union_only = estimate(["refine.per_source=false"])
+    assert np.array_equal(union_only.T_a2q_m, poses["all"]) and union_only.inliers.all()
+    unrefined = estimate(["refine.method=none"])  # without the depth there is no fitness to choose by
+    assert np.array_equal(unrefined.T_a2q_m, poses["all"]) and not unrefined.refined
