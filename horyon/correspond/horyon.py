@@ -66,7 +66,7 @@ class HoryonCorrespondences:
         if cfg.sparse == "xfeat":
             from horyon.correspond.xfeat import XFeatCorrespondences
 
-            self.sparse = XFeatCorrespondences(XFeatConfig(restrict_to_mask=True), device=device)
+            self.sparse = XFeatCorrespondences(XFeatConfig(), device=device)  # its defaults keep keypoints inside the masks
 
     def _image_tensor(self, view: CropView) -> torch.Tensor:
         rgb = np.asarray(view.rgb)

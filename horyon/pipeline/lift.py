@@ -85,13 +85,6 @@ def lift_pixel_matches(
     )
 
 
-def mask_points_m(frame: RGBDFrame, mask: np.ndarray) -> np.ndarray:
-    """(M, 3) float64 camera points (metres) of every pixel of the (H, W) bool ``mask`` that has valid depth."""
-    v, u = np.nonzero(np.asarray(mask, dtype=bool))
-    points, _ = backproject_pixels(np.stack([u, v], axis=1), frame.depth_m, frame.intrinsics.K)
-    return points
-
-
 def object_extent_m(points_m: np.ndarray, low: float = 5.0, high: float = 95.0) -> float:
     """Robust 3D extent of (M, 3) points in metres: the distance between their per-axis ``low`` and
     ``high`` percentile corners (a few stray depths do not count). 0 for fewer than 2 points."""

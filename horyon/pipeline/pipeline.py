@@ -15,16 +15,10 @@ import numpy as np
 
 from horyon.core.contracts import Correspondences, CropView, Localisation, Localiser, PoseEstimate, ViewHint
 from horyon.errors import HoryonInputError
+from horyon.geometry.camera import backproject_depth_map
 from horyon.geometry.crop import SquareCrop, box_from_mask, square_crop_from_box
 from horyon.pipeline.config import DEFAULT_CROP_SIZE_PX, PipelineConfig
-from horyon.pipeline.lift import (
-    crop_mask_to_full,
-    crop_uv_to_full_pixels,
-    in_mask,
-    lift_pixel_matches,
-    mask_points_m,
-    object_extent_m,
-)
+from horyon.pipeline.lift import crop_mask_to_full, crop_uv_to_full_pixels, in_mask, lift_pixel_matches, object_extent_m
 from horyon.pipeline.registry import AUTO, make_correspondences, make_localiser
 from horyon.core.frame import RGBDFrame
 
@@ -255,36 +249,38 @@ class PoseEstimator:
         surface = filters if filters[0] is not None and filters[1] is not None else (pred_a, pred_q)
         clouds = None
         if cfg.refine.method == "icp" and surface[0] is not None and surface[1] is not None:
-            from horyon.registration.icp import object_clouds
+            from horyon.registration.icp import object_clouds, refine_on_clouds
 
             with _timed(timings, "refine"):
-                clouds = object_clouds(mask_points_m(anchor, surface[0]), mask_points_m(query, surface[1]), cfg.refine.options)
+                points = [backproject_depth_map(f.depth_m, f.intrinsics.K, m)[0] for f, m in zip((anchor, query), surface)]
+                clouds = object_clouds(*points, cfg.refine.options)
         subsets: list[np.ndarray | None] = [None]  # None: all matches
         if clouds is not None and cfg.refine.per_source and lifted.sources is not None:
             for source in np.unique(lifted.sources):
                 subset = lifted.sources == source
                 if cfg.min_matches <= int(subset.sum()) < n:
                     subsets.append(subset)
-        reg, T_a2q_m, refined, best_fitness = None, np.eye(4), False, -1.0
+        union, best = None, None  # best: (registration, its subset, refined pose, accepted, fitness)
         for subset in subsets:
             with _timed(timings, "register"):
                 candidate = self._register(lifted, subset, threshold_m)
+            if union is None:
+                union = candidate  # its failure is the one reported when no candidate succeeds
             if not candidate.success:
-                reg = reg or candidate  # the union's failure is the one reported when nothing succeeds
                 continue
             T, accepted, fitness = np.asarray(candidate.transform, dtype=np.float64), False, 0.0
             if clouds is not None:
-                from horyon.registration.icp import refine_on_clouds
-
                 with _timed(timings, "refine"):
                     icp = refine_on_clouds(clouds, T, threshold_m)
                 T, accepted, fitness = icp.T_a2q_m, icp.accepted, icp.fitness
-            if reg is None or not reg.success or fitness > best_fitness:
-                reg, T_a2q_m, refined, best_fitness = candidate, T, accepted, fitness
-                inliers = np.zeros(n, dtype=bool)
-                inliers[slice(None) if subset is None else subset] = np.asarray(candidate.inliers, dtype=bool)
-        if not reg.success:
-            inliers = np.asarray(reg.inliers, dtype=bool)
+            if best is None or fitness > best[4]:  # strictly better: the union wins ties
+                best = (candidate, subset, T, accepted, fitness)
+        if best is None:
+            reg, T_a2q_m, refined, inliers = union, np.eye(4), False, np.asarray(union.inliers, dtype=bool)
+        else:
+            reg, subset, T_a2q_m, refined, _ = best
+            inliers = np.zeros(n, dtype=bool)
+            inliers[slice(None) if subset is None else subset] = np.asarray(reg.inliers, dtype=bool)
         return PoseEstimate(
             T_a2q_m=T_a2q_m,
             success=bool(reg.success),

@@ -16,8 +16,9 @@ views holds thousands more points. Steps:
 
 Only the overlap of the two views pulls: surfaces seen in one view have no partner within ``d`` and
 are ignored. The pipeline also uses the fitness to choose between poses registered from different
-matchers (``refine.per_source``); :func:`object_clouds` builds the clouds once for all of them. Cost: a KD-tree per stage, ≈ 0.04–0.07 s for two object clouds of a few thousand
-points on one CPU thread.
+matchers (``refine.per_source``); :func:`object_clouds` builds the clouds once for all of them.
+Cost: a KD-tree per stage, ≈ 0.04–0.07 s for two object clouds of a few thousand points on one
+CPU thread.
 """
 
 from __future__ import annotations
