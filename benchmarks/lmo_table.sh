@@ -25,4 +25,6 @@ done
 loc() { local name=$1; shift; [ -f "$RUNS/localise_$name.json" ] || $H bench localise --dataset "$DATA" --frames 20 --json "$RUNS/localise_$name.json" "$@"; }
 for p in standard generic no_name misleading; do loc "$p" --prompt-type "$p"; done
 loc absent --prompts benchmarks/lmo-absent-prompts.json
+loc pairs --pairs "$RUNS/pairs.csv" --limit 150
+loc pairs_half --pairs "$RUNS/pairs.csv" --limit 150 --given-anchor-box
 python benchmarks/results_table.py "$RUNS" --out docs/RESULTS.md --readme README.md

@@ -6,7 +6,8 @@ Usage:
 RUNS_DIR holds one OUTDIR per row, named as in ROWS below (`benchmarks/lmo_table.sh` makes them).
 Each row reads OUTDIR/results.json and OUTDIR/per_pair.csv; a missing OUTDIR is listed as not run.
 Seconds per pair are the median wall time of a pair in per_pair.csv (method + scoring).
-The localisation table reads the `horyon bench localise --json` reports RUNS_DIR/localise_*.json.
+The localisation tables read the `horyon bench localise --json` reports RUNS_DIR/localise_*.json
+(the pair table: localise_pairs.json, and localise_pairs_half.json with the anchor box given).
 """
 
 from __future__ import annotations
@@ -110,6 +111,24 @@ def localise_table(runs: Path) -> str:
     return "\n".join(lines)
 
 
+def pairs_table(runs: Path) -> str:
+    """Both views of each pair localised together (`bench localise --pairs`), and the half-known case."""
+    lines = ["| Views localised | pairs | recall@0.5 per view | both views found (IoU ≥ 0.5) | both returned a box "
+             "| s / view |", "|---|---|---|---|---|---|"]
+    for fname, label in (("localise_pairs.json", "both, chosen together"),
+                         ("localise_pairs_half.json", "query only, anchor box given")):
+        path = runs / fname
+        if not path.is_file():
+            lines.append(f"| {label} | not run | | | | |")
+            continue
+        rep = json.loads(path.read_text())
+        s, ps = rep["summary"], rep.get("pair_summary")
+        n = ps["pairs"] if ps else s["instances"]
+        both = (f"{ps['both_found']:.3f}", f"{ps['both_returned']:.3f}") if ps else ("–", "–")
+        lines.append(f"| {label} | {n} | {s['recall']:.3f} | {both[0]} | {both[1]} | {s['median_s']:.3f} |")
+    return "\n".join(lines)
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", type=Path)
@@ -141,7 +160,9 @@ def main() -> int:
             "## Prompt ablation (Horyon-lite, predicted mask)",
             "",
             "Self crop: the offline localiser (docs/MODEL_CARD.md, \"The localiser\") finds the object from the prompt "
-            "in both whole images: the region scorer picks among the depth proposals of both views together.",
+            "in both whole images: the region scorer ranks the depth proposals of each view, the pair of regions is "
+            "chosen among each view's four best by text and appearance together, and both views are found or not "
+            "found together.",
             "",
             ablation_table(args.runs, "self"),
             "",
@@ -156,6 +177,12 @@ def main() -> int:
             "\"Objects not in the scene\" asks for `benchmarks/lmo-absent-prompts.json` (no box is the right answer).",
             "",
             localise_table(args.runs),
+            "",
+            "Both views of the first 150 pairs, as the pipeline localises them (`horyon bench localise --pairs "
+            "RUNS/pairs.csv --limit 150 [--given-anchor-box]`); \"both views found\" is the share of pairs the pose "
+            "stage can use:",
+            "",
+            pairs_table(args.runs),
             "",
             "The same localiser on unseen synthetic objects (`data/loc-val`, 402 instances): recall 0.774 with "
             "standard prompts, 0.002 with misleading ones, no box for 0.761 of absent-object prompts "

@@ -82,3 +82,46 @@ def test_half_known_query_follows_the_anchor_box(two_views):
         assert box_iou_xywh(query.box_xywh, boxes_q[k]) >= 0.5, k  # "metal can" fits both: the box decides
     a, q = loc.localise_pair(fa, fq, "blue metal can", ViewHint(), ViewHint())
     assert box_iou_xywh(a.box_xywh, boxes_a[1]) >= 0.5 and box_iou_xywh(q.box_xywh, boxes_q[1]) >= 0.5
+
+
+def test_weighted_similarity_and_pair_confidence():
+    from horyon.localise.cross_view import cosine_similarity, pair_confidence, weighted_similarity
+
+    a, q = np.array([[1.0, 0.0], [0.0, 2.0]]), np.array([[3.0, 0.0]])
+    assert np.allclose(cosine_similarity(a, q), [[1.0], [0.0]])
+    s = weighted_similarity([(2.0, np.ones((2, 1))), (0.0, np.full((2, 1), 9.0)), (1.0, None), (3.0, cosine_similarity(a, q))])
+    assert np.allclose(s, [[5.0], [2.0]])
+    with pytest.raises(ValueError):
+        weighted_similarity([(0.0, np.ones((1, 1)))])
+    assert pair_confidence(np.array([0.9, 0.1]), np.array([0.4, 0.6]), 0, 1) == pytest.approx(np.sqrt(0.54))
+
+
+def test_both_views_are_found_together_or_not_at_all(two_views):
+    from horyon.core.contracts import ViewHint
+    from horyon.localise.scoring import box_iou_xywh
+    from horyon.localise.self_localise import SelfLocaliser
+    from horyon.weights import default_region_scorer_path
+
+    if default_region_scorer_path() is None:
+        pytest.skip("no packaged region scorer in this install")
+    (fa, boxes_a), (fq, boxes_q) = two_views
+    loc = SelfLocaliser()
+    for prompt in ("blue metal can", "red metal can", "green glass bottle", "metal can"):
+        a, q = loc.localise_pair(fa, fq, prompt, ViewHint(), ViewHint())
+        assert (a.box_xywh is None) == (q.box_xywh is None), prompt
+    a, q = loc.localise_pair(fa, fq, "blue metal can", ViewHint(), ViewHint())
+    assert box_iou_xywh(a.box_xywh, boxes_a[1]) >= 0.5 and box_iou_xywh(q.box_xywh, boxes_q[1]) >= 0.5
+    strict = SelfLocaliser(min_region_confidence=0.999)
+    a, q = strict.localise_pair(fa, fq, "blue metal can", ViewHint(), ViewHint())
+    assert a.box_xywh is None and q.box_xywh is None and "two views together" in a.reason
+    each = SelfLocaliser(min_region_confidence=0.999, pair_decision="view")
+    assert "two views together" not in each.localise_pair(fa, fq, "blue metal can", ViewHint(), ViewHint())[0].reason
+    scored = loc.scored_regions(fa, "metal can")
+    cand = loc._candidates(scored[2])
+    descriptors, features = loc._features(fa, scored, cand)
+    assert len(cand) == min(4, len(scored[0])) and descriptors.shape[0] == features.shape[0] == len(cand)
+    assert features.shape[1] == 1280  # the classifier's pooled features of the candidates' crops
+    with pytest.raises(Exception, match="pair_decision"):
+        SelfLocaliser(pair_decision="both")
+    with pytest.raises(Exception, match="cross_view_candidates"):
+        SelfLocaliser(cross_view_candidates=0)

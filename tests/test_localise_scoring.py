@@ -105,6 +105,24 @@ def test_bench_localise_json_report(tmp_path, demo):
     prompts = tmp_path / "absent.json"
     prompts.write_text(json.dumps({"1": {"standard": "purple umbrella"}, "2": {"standard": "green apple"}}))
     assert main(["bench", "localise", "--dataset", str(DEMO), "--split", "train", "--prompts", str(prompts)]) == 0
+    pairs_out = tmp_path / "pairs.json"
+    assert main(["bench", "localise", "--dataset", str(DEMO), "--split", "train", "--pairs", str(DEMO / "pairs.csv"),
+                 "--json", str(pairs_out)]) == 0
+    pair_report = json.loads(pairs_out.read_text())
+    assert pair_report["pair_summary"]["pairs"] * 2 == len(pair_report["records"])
     with pytest.raises(SystemExit):
         main(["bench", "localise"])  # --dataset is required: no dev-machine default
     assert np.isfinite(report["summary"]["median_s"])
+
+
+def test_pair_summary_counts_pairs_the_pose_stage_can_use():
+    from horyon.localise.scoring import LocalisationRecord, summarise_pairs
+
+    def rec(iou, returned=True):
+        return LocalisationRecord(1, 0, 1, "p", iou, returned, 0.5, 0.1)
+
+    records = [rec(0.8), rec(0.6), rec(0.9), rec(0.2), rec(0.0, False), rec(0.7)]  # 3 pairs
+    s = summarise_pairs(records)
+    assert s == {"pairs": 3, "both_found": pytest.approx(1 / 3), "both_returned": pytest.approx(2 / 3)}
+    with pytest.raises(ValueError):
+        summarise_pairs(records[:3])

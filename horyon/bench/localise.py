@@ -47,7 +47,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--scorer", help="--crop self: region-scorer checkpoint (default: the packaged one)")
     p.add_argument("--min-region-confidence", type=float, help="--crop self: region probability below which nothing is found")
     p.add_argument("--cross-view-weight", type=float, help="--crop self with --pairs: weight of the two views' appearance "
-                   "similarity in choosing their regions together (0 = each view alone)")
+                   "descriptors' similarity in choosing their regions together")
+    p.add_argument("--cross-view-embedding-weight", type=float, help="--crop self with --pairs: weight of their ImageNet-"
+                   "classifier features' similarity (both weights 0 = each view alone)")
+    p.add_argument("--pair-decision", choices=("pair", "view"), help="--crop self with --pairs: both views found or not "
+                   "found together (pair, the default), or each by its own confidence (view)")
+    p.add_argument("--label-weight", type=float, help="--crop self: weight of the ImageNet classifier's evidence in the "
+                   "region scores (0 = off; docs/MODEL_CARD.md, \"ImageNet label evidence\")")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: the speed target is one thread)")
     p.add_argument("--json", type=Path, help="write the summary, per-object figures and every record here")
 
@@ -77,13 +83,17 @@ def run(args: argparse.Namespace) -> int:
     if args.crop == "self":
         values = {"checkpoint": args.localiser, "min_confidence": args.min_confidence, "proposals": args.proposals,
                   "scorer": args.scorer, "min_region_confidence": args.min_region_confidence,
-                  "cross_view_weight": args.cross_view_weight}
+                  "cross_view_weight": args.cross_view_weight,
+                  "cross_view_embedding_weight": args.cross_view_embedding_weight, "pair_decision": args.pair_decision,
+                  "labels": None if args.label_weight is None else {"weight": args.label_weight}}
     elif args.detector:
         values = {"detector": args.detector}
-    self_only = (args.localiser, args.min_confidence, args.proposals, args.scorer, args.min_region_confidence, args.cross_view_weight)
+    self_only = (args.localiser, args.min_confidence, args.proposals, args.scorer, args.min_region_confidence, args.cross_view_weight,
+                 args.label_weight, args.cross_view_embedding_weight, args.pair_decision)
     if args.crop != "self" and any(v is not None for v in self_only):
-        raise HoryonInputError("--localiser, --min-confidence, --proposals, --scorer, --min-region-confidence and "
-                               "--cross-view-weight are used with --crop self")
+        raise HoryonInputError("--localiser, --min-confidence, --proposals, --scorer, --min-region-confidence, "
+                               "--cross-view-weight, --cross-view-embedding-weight, --pair-decision and --label-weight "
+                               "are used with --crop self")
     options = with_overrides(localiser_options_type(args.crop)(), {k: v for k, v in values.items() if v is not None}, "--crop " + args.crop)
     localiser = make_localiser(args.crop, options)
     prompt_for = lambda obj: prompts.prompt_for(obj, args.prompt_type)  # noqa: E731
@@ -111,13 +121,20 @@ def run(args: argparse.Namespace) -> int:
     print(_format("all", overall))
     for o, s in objects.items():
         print(_format(f"{o}: {names[o]}"[:14], s))
+    pair_summary = None
+    if args.pairs is not None and not args.given_anchor_box:
+        from horyon.localise.scoring import summarise_pairs
+
+        pair_summary = summarise_pairs(records)
+        print(f"both views   {pair_summary['pairs']:>5}  both found (IoU ≥ 0.5) {pair_summary['both_found']:.3f}  "
+              f"both returned a box {pair_summary['both_returned']:.3f}")
     if args.json is not None:
         report = {
             "dataset": str(args.dataset), "split": args.split, "crop": args.crop, "prompt_type": args.prompt_type,
             "prompts": None if args.prompts is None else str(args.prompts), "absent": args.absent,
             "frames": args.frames, "min_visib": args.min_visib, "threads": args.threads,
             "pairs": None if args.pairs is None else str(args.pairs), "given_anchor_box": args.given_anchor_box,
-            "summary": overall, "per_object": {str(o): {"name": names[o], **s} for o, s in objects.items()},
+            "summary": overall, "pair_summary": pair_summary, "per_object": {str(o): {"name": names[o], **s} for o, s in objects.items()},
             "records": records_to_json(records),
         }
         atomic_write_text(args.json, json.dumps(report, indent=1) + "\n")

@@ -3,9 +3,39 @@ pipeline config; the hint localisers ``oracle``, ``box`` and ``none`` take none)
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
+from horyon.errors import HoryonInputError
 from horyon.weights.gdino import DEFAULT_GDINO
+
+
+@dataclass
+class LabelEvidenceOptions:
+    """ImageNet label evidence added to the region scorer's logits
+    (:mod:`horyon.localise.label_evidence`, steps 1–5).
+
+    Attributes:
+        weight: the evidence's weight in the logits; 0 turns it off.
+        temperature: of the softmax of prompt–label cosine similarities.
+        crop_px: side of the masked proposal crops the classifier sees (a multiple of 32).
+        context: the crop's side as a multiple of the proposal box's longer side.
+        max_log_ratio: the evidence's upper clip (nats).
+    """
+
+    weight: float = 0.0
+    temperature: float = 0.02
+    crop_px: int = 128
+    context: float = 1.2
+    max_log_ratio: float = 8.0
+
+    def __post_init__(self) -> None:
+        if self.weight < 0 or self.temperature <= 0 or self.max_log_ratio <= 0:
+            raise HoryonInputError("label evidence: weight must be ≥ 0, temperature and max_log_ratio > 0, got "
+                                   f"{self.weight}, {self.temperature}, {self.max_log_ratio}")
+        if self.crop_px < 32 or self.crop_px % 32:
+            raise HoryonInputError(f"label evidence: crop_px must be a multiple of 32 (≥ 32), got {self.crop_px}")
+        if self.context < 1.0:
+            raise HoryonInputError(f"label evidence: context must be ≥ 1, got {self.context}")
 
 
 @dataclass
@@ -26,6 +56,14 @@ class SelfLocaliserConfig:
         cross_view_weight: with both views to localise, or one view's box given, the weight of
             the two regions' appearance similarity in choosing them together
             (:mod:`horyon.localise.cross_view`); 0 = each view alone.
+        cross_view_embedding_weight: the weight of the two regions' ImageNet-classifier feature
+            cosine in the same choice (0 = descriptors only).
+        cross_view_candidates: the choice considers each view's this many most probable regions
+            (their crops are what the classifier sees).
+        pair_decision: with both views to localise, ``"pair"``: both views are found when the chosen
+            pair's confidence sqrt(p_a · p_q) reaches ``min_region_confidence``, else neither;
+            ``"view"``: each view by its own best region's probability.
+        labels: the ImageNet classifier's evidence for each proposal (``labels.weight=0``: off).
     """
 
     checkpoint: str | None = None
@@ -35,6 +73,10 @@ class SelfLocaliserConfig:
     scorer: str | None = None
     min_region_confidence: float = 0.2
     cross_view_weight: float = 10.0
+    cross_view_embedding_weight: float = 10.0
+    cross_view_candidates: int = 4
+    pair_decision: str = "pair"
+    labels: LabelEvidenceOptions = field(default_factory=LabelEvidenceOptions)
 
 
 @dataclass

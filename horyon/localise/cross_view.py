@@ -8,7 +8,14 @@ out, since the first two change with the viewpoint and the part of an object in 
     log p_a(i) + log p_q(j) + w · cos(d_a(i), d_q(j)),
 
 and with one view's region known (the user's box: the half-known case) only j is chosen, with
-the known region's descriptor as reference. ``w = 0`` is the independent per-view choice.
+the known region's descriptor as reference. ``w = 0`` is the independent per-view choice. A
+second similarity, the cosine of the ImageNet classifier's pooled features of the two regions'
+crops (:meth:`horyon.localise.label_evidence.LabelEvidence.embeddings`, a real-image feature that
+the renders did not shape), is added with its own weight (:func:`weighted_similarity`).
+
+With neither box given, the two views are "found" or "not found" together
+(:func:`pair_confidence`): the object is in both views by the task's premise, so a confident view
+vouches for a doubtful one, and a pair with one view missing gives no pose anyway.
 """
 
 from __future__ import annotations
@@ -25,7 +32,28 @@ def appearance(descriptors: np.ndarray, appearance_dim: int) -> np.ndarray:
 def appearance_similarity(descriptors_a: np.ndarray, descriptors_q: np.ndarray, appearance_dim: int) -> np.ndarray:
     """(Pa, Pq) cosine similarity of the regions' appearance
     (:attr:`~horyon.model.region_scorer.RegionScorerConfig.appearance_dim` leading columns)."""
-    return appearance(descriptors_a, appearance_dim) @ appearance(descriptors_q, appearance_dim).T
+    return cosine_similarity(np.asarray(descriptors_a)[:, :appearance_dim], np.asarray(descriptors_q)[:, :appearance_dim])
+
+
+def cosine_similarity(x_a: np.ndarray, x_q: np.ndarray) -> np.ndarray:
+    """(Pa, Pq) cosine of the rows of ``x_a`` (Pa, C) and ``x_q`` (Pq, C)."""
+    a, q = (np.asarray(x, np.float64) for x in (x_a, x_q))
+    a = a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-9)
+    q = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-9)
+    return a @ q.T
+
+
+def weighted_similarity(terms: list[tuple[float, np.ndarray | None]]) -> np.ndarray:
+    """Σ weight · similarity over the (weight, (Pa, Pq) similarity) terms whose weight is > 0."""
+    used = [w * np.asarray(s, np.float64) for w, s in terms if w > 0 and s is not None]
+    if not used:
+        raise ValueError("weighted_similarity: no term with a positive weight")
+    return np.sum(used, axis=0)
+
+
+def pair_confidence(p_a: np.ndarray, p_q: np.ndarray, i: int, j: int) -> float:
+    """sqrt(p_a(i) · p_q(j)): the chosen pair's confidence, compared with the per-view threshold."""
+    return float(np.sqrt(float(p_a[i]) * float(p_q[j])))
 
 
 def _log(p: np.ndarray) -> np.ndarray:

@@ -153,3 +153,16 @@ def score_pairs(
                                           box_iou_xywh(res.box_xywh, gt[k]) if returned else 0.0, returned,
                                           float(res.score or 0.0), seconds))
     return out
+
+
+def summarise_pairs(records: list[LocalisationRecord], iou_threshold: float = 0.5) -> dict[str, float]:
+    """{"pairs", "both_found", "both_returned"} of :func:`score_pairs` records of both views
+    (anchor, query, anchor, ...): the share of pairs whose two boxes both have IoU ≥ the
+    threshold (a pair the pose stage can use), and whose two views both returned a box."""
+    if len(records) % 2:
+        raise ValueError("summarise_pairs needs the records of both views of each pair")
+    hit = np.array([r.iou >= iou_threshold for r in records]).reshape(-1, 2)
+    returned = np.array([r.returned for r in records]).reshape(-1, 2)
+    return {"pairs": int(hit.shape[0]), "both_found": float(hit.all(1).mean()) if hit.size else 0.0,
+            "both_returned": float(returned.all(1).mean()) if returned.size else 0.0}
+

@@ -4,8 +4,12 @@ With ``proposals="depth"`` (the default) and a view whose depth shows objects on
 
 1. class-agnostic proposals from the depth (:mod:`horyon.localise.depth_proposals`);
 2. the region scorer (:class:`~horyon.model.region_scorer.RegionScorer`, shipped as
-   ``horyon-region-scorer.safetensors``) gives each proposal and "not here" a probability;
+   ``horyon-region-scorer.safetensors``) gives each proposal and "not here" a probability (with
+   ``labels.weight`` > 0, after the ImageNet classifier's evidence that a proposal is what the
+   prompt names is added to its logit: :mod:`horyon.localise.label_evidence`; off by default);
 3. below ``min_region_confidence`` the result is "not found"; otherwise the best proposal's box.
+   With both views to localise (:meth:`SelfLocaliser.localise_pair`) the two regions are chosen
+   together and found or not found together (:mod:`horyon.localise.cross_view`).
 
 Without such depth (no depth, no plane), or with ``proposals="none"``, the heat map decides.
 Steps, per view:
@@ -46,6 +50,7 @@ from horyon.core.frame import RGBDFrame
 
 _LOADED: dict[tuple[str, float, str, str], Any] = {}
 PROPOSAL_MODES = ("depth", "none")
+PAIR_DECISIONS = ("pair", "view")
 
 
 def _load_once(path: Path, device: str | torch.device, kind: str, load: Any) -> Any:
@@ -152,8 +157,13 @@ class SelfLocaliser:
         for name in ("min_confidence", "relative_threshold", "min_region_confidence"):
             if not 0.0 < float(getattr(cfg, name)) < 1.0:
                 raise HoryonInputError(f"{name} must be in (0, 1), got {getattr(cfg, name)}")
-        if float(cfg.cross_view_weight) < 0:
-            raise HoryonInputError(f"cross_view_weight must be ≥ 0, got {cfg.cross_view_weight}")
+        for name in ("cross_view_weight", "cross_view_embedding_weight"):
+            if float(getattr(cfg, name)) < 0:
+                raise HoryonInputError(f"{name} must be ≥ 0, got {getattr(cfg, name)}")
+        if int(cfg.cross_view_candidates) < 1:
+            raise HoryonInputError(f"cross_view_candidates must be ≥ 1, got {cfg.cross_view_candidates}")
+        if cfg.pair_decision not in PAIR_DECISIONS:
+            raise HoryonInputError(f"pair_decision must be one of {', '.join(PAIR_DECISIONS)}, got {cfg.pair_decision!r}")
         if cfg.proposals not in PROPOSAL_MODES:
             raise HoryonInputError(f"proposals must be one of {', '.join(PROPOSAL_MODES)}, got {cfg.proposals!r}")
         if model is not None and cfg.checkpoint is not None:
@@ -177,6 +187,11 @@ class SelfLocaliser:
                                        "or use localiser.proposals=none")
             self.scorer = load_region_scorer(source, device)
         self.min_region_confidence = float(cfg.min_region_confidence)
+        self.labels = None  # the proposal crops' classifier pass, for label evidence and cross-view features
+        if self.scorer is not None and (cfg.labels.weight > 0 or cfg.cross_view_embedding_weight > 0):
+            from horyon.localise.label_evidence import LabelEvidence
+
+            self.labels = LabelEvidence(self.scorer.encoder.vision, self.scorer.sentence, cfg.labels)
         self._fingerprint = model_fingerprint(self.model) + (model_fingerprint(self.scorer) if self.scorer is not None else "")
 
     def cache_key(self, rgb: np.ndarray, prompt: str, depth_m: np.ndarray | None = None) -> str:
@@ -184,8 +199,9 @@ class SelfLocaliser:
         if self.scorer is not None:
             depth = b"" if depth_m is None else np.ascontiguousarray(depth_m, np.float32).tobytes()
             fields += [hashlib.sha1(depth).hexdigest(), f"{self.min_region_confidence:.6g}"]
+            fields.append(repr(sorted(vars(self.config.labels).items())))
         fields.append(self._fingerprint)
-        return hashlib.sha1("\n".join(["self-v3", *fields]).encode()).hexdigest()[:24]
+        return hashlib.sha1("\n".join(["self-v4", *fields]).encode()).hexdigest()[:24]
 
     def _device(self) -> torch.device:
         try:
@@ -231,13 +247,26 @@ class SelfLocaliser:
         if len(props) == 0:
             return None
         descriptors = proposal_descriptors(self.scorer, frame.rgb, frame.depth_m, K, props)
-        return props, descriptors, self.scorer.probabilities(descriptors, prompt)
+        bias = None
+        if self.config.labels.weight > 0:
+            bias = self.labels.region_bias(frame.rgb, props.labels, props.boxes_xywh, prompt)
+        return props, descriptors, self.scorer.probabilities(descriptors, prompt, bias)
 
-    def _region_answer(self, frame: RGBDFrame, prompt: str, props: Any, probs: np.ndarray, choice: int | None = None) -> Localisation:
+    def _region_answer(
+        self, frame: RGBDFrame, prompt: str, props: Any, probs: np.ndarray, choice: int | None = None,
+        pair_confidence: float | None = None,
+    ) -> Localisation:
         """The chosen (default: the most probable) proposal's box, or "not found" when no proposal
-        reaches ``min_region_confidence``."""
+        reaches ``min_region_confidence`` (or, given, when the pair's confidence does not)."""
         confidence = float(probs[:-1].max())
-        if confidence < self.min_region_confidence:
+        if pair_confidence is not None and pair_confidence < self.min_region_confidence:
+            return Localisation(
+                None, score=pair_confidence,
+                reason=(f"{frame.name}: {prompt!r} not found in the two views together (pair confidence "
+                        f"{pair_confidence:.2f} < {self.min_region_confidence:.2f}; this view's best of "
+                        f"{len(props)} depth proposals {confidence:.2f})"),
+            )
+        if pair_confidence is None and confidence < self.min_region_confidence:
             return Localisation(
                 None, score=confidence,
                 reason=(f"{frame.name}: {prompt!r} not found (best of {len(props)} depth proposals "
@@ -291,22 +320,47 @@ class SelfLocaliser:
         )
         return Localisation(dets[0].box_xywh, dets[0].score) if dets else result
 
-    def _reference_descriptor(self, frame: RGBDFrame, box_xywh: tuple, scored: tuple | None) -> np.ndarray:
-        """(1, D) descriptor of the object under a given box: the depth proposal that best fills the
-        box (IoU ≥ 0.3), else the box's own pixels."""
+    def _candidates(self, probs: np.ndarray) -> np.ndarray:
+        """Indices of the ``cross_view_candidates`` most probable regions (``probs`` with "not here" last)."""
+        return np.argsort(-np.asarray(probs[:-1]), kind="stable")[: int(self.config.cross_view_candidates)]
+
+    def _features(self, frame: RGBDFrame, scored: tuple, regions: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
+        """Descriptors (R, D) and classifier features (R, C) (None without the classifier) of the
+        view's proposals ``regions``."""
+        props, descriptors, _ = scored
+        if self.labels is None:
+            return descriptors[regions], None
+        boxes = [props.boxes_xywh[int(k)] for k in regions]
+        return descriptors[regions], self.labels.embeddings(frame.rgb, props.labels, boxes, [int(k) + 1 for k in regions])
+
+    def _reference(self, frame: RGBDFrame, box_xywh: tuple, scored: tuple | None) -> tuple[np.ndarray, np.ndarray | None]:
+        """:meth:`_features` of the object under a given box: the depth proposal that best fills
+        the box (IoU ≥ 0.3), else the box's own pixels."""
         from horyon.localise.scoring import box_iou_xywh
 
         if scored is not None:
-            props, descriptors, _ = scored
-            ious = [box_iou_xywh(b, box_xywh) for b in props.boxes_xywh]
+            ious = [box_iou_xywh(b, box_xywh) for b in scored[0].boxes_xywh]
             if max(ious) >= 0.3:
-                return descriptors[int(np.argmax(ious))][None]
+                return self._features(frame, scored, np.array([int(np.argmax(ious))]))
         x, y, w, h = (int(round(v)) for v in box_xywh)
         labels = np.zeros(frame.depth_m.shape, np.int32)
         labels[max(y, 0):max(y + h, 0), max(x, 0):max(x + w, 0)] = 1
         if not labels.any():
             raise HoryonInputError(f"{frame.name}: the given box {box_xywh} lies outside the image")
-        return self.scorer.descriptors(frame.rgb, labels, 1)
+        embedding = None if self.labels is None else self.labels.embeddings(frame.rgb, labels, [tuple(box_xywh)])
+        return self.scorer.descriptors(frame.rgb, labels, 1), embedding
+
+    def _similarity(self, a: tuple, q: tuple) -> np.ndarray:
+        """(Ra, Rq) weighted similarity (:func:`~horyon.localise.cross_view.weighted_similarity`) of
+        two sets of :meth:`_features`."""
+        from horyon.localise.cross_view import appearance_similarity, cosine_similarity, weighted_similarity
+
+        cfg = self.config
+        embedded = a[1] is not None and q[1] is not None
+        return weighted_similarity([
+            (float(cfg.cross_view_weight), appearance_similarity(a[0], q[0], self.scorer.config.appearance_dim)),
+            (float(cfg.cross_view_embedding_weight), cosine_similarity(a[1], q[1]) if embedded else None),
+        ])
 
     def _alone(self, frame: RGBDFrame, prompt: str, hint: ViewHint, scored: tuple | None) -> Localisation:
         """One view by itself, as :meth:`__call__` decides it, from its already scored regions."""
@@ -320,29 +374,38 @@ class SelfLocaliser:
         self, anchor: RGBDFrame, query: RGBDFrame, prompt: str, anchor_hint: ViewHint, query_hint: ViewHint
     ) -> tuple[Localisation, Localisation]:
         """Both views at once (:mod:`horyon.localise.cross_view`): with no box, the two regions are
-        chosen together; with one view's box (the half-known case), the other view's region is
-        chosen with that box's appearance as reference. A view is "not found" by the same rule as
-        alone. Without region scoring, or without proposals in a view, each view is localised alone."""
-        from horyon.localise.cross_view import appearance_similarity, joint_choice, reference_choice
+        chosen together among each view's ``cross_view_candidates`` most probable regions and, with
+        ``pair_decision="pair"``, found or not found together; with one
+        view's box (the half-known case), the other view's region is chosen with that box's
+        appearance as reference and found by the rule of a view alone. Without region scoring, or
+        without proposals in a view, each view is localised alone."""
+        from horyon.localise.cross_view import joint_choice, pair_confidence, reference_choice
 
         frames, hints = (anchor, query), (anchor_hint, query_hint)
-        weight = float(self.config.cross_view_weight)
-        dim = self.scorer.config.appearance_dim if self.scorer is not None else 0
-        if self.scorer is None or weight <= 0 or all(h.box_xywh is not None for h in hints):
+        cfg = self.config
+        similar = cfg.cross_view_weight > 0 or (self.labels is not None and cfg.cross_view_embedding_weight > 0)
+        if self.scorer is None or not similar or all(h.box_xywh is not None for h in hints):
             return self(anchor, prompt, anchor_hint), self(query, prompt, query_hint)
         scored = [self.scored_regions(f, prompt) for f in frames]
         given = [h.box_xywh is not None for h in hints]
         if any(given) and scored[1 - given.index(True)] is not None:
             k = given.index(True)
             u = 1 - k
-            reference = self._reference_descriptor(frames[k], hints[k].box_xywh, scored[k])
-            props, descriptors, probs = scored[u]
-            j = reference_choice(probs[:-1], appearance_similarity(reference, descriptors, dim)[0], weight)
+            props, _, probs = scored[u]
+            cand = self._candidates(probs)
+            similarity = self._similarity(self._reference(frames[k], hints[k].box_xywh, scored[k]),
+                                          self._features(frames[u], scored[u], cand))
+            j = int(cand[reference_choice(probs[:-1][cand], similarity[0], 1.0)])
             out = [self._alone(frames[k], prompt, hints[k], scored[k])] * 2
             out[u] = self._region_answer(frames[u], prompt, props, probs, j)
             return out[0], out[1]
         if any(given) or scored[0] is None or scored[1] is None:  # each view alone, from what is computed
             return tuple(self._alone(f, prompt, h, sc) for f, h, sc in zip(frames, hints, scored))
-        (props_a, d_a, p_a), (props_q, d_q, p_q) = scored
-        i, j = joint_choice(p_a[:-1], p_q[:-1], appearance_similarity(d_a, d_q, dim), weight)
-        return self._region_answer(anchor, prompt, props_a, p_a, i), self._region_answer(query, prompt, props_q, p_q, j)
+        (props_a, _, p_a), (props_q, _, p_q) = scored
+        ca, cq = self._candidates(p_a), self._candidates(p_q)
+        similarity = self._similarity(self._features(anchor, scored[0], ca), self._features(query, scored[1], cq))
+        a, b = joint_choice(p_a[:-1][ca], p_q[:-1][cq], similarity, 1.0)
+        i, j = int(ca[a]), int(cq[b])
+        both = pair_confidence(p_a, p_q, i, j) if cfg.pair_decision == "pair" else None
+        return (self._region_answer(anchor, prompt, props_a, p_a, i, both),
+                self._region_answer(query, prompt, props_q, p_q, j, both))

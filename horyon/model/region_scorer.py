@@ -225,11 +225,17 @@ class RegionScorer(nn.Module):
         return np.concatenate([d, geo], 1)
 
     @torch.no_grad()
-    def probabilities(self, descriptors: np.ndarray, prompt: str) -> np.ndarray:
-        """(P + 1,) softmax over the P regions and "not here" (last)."""
+    def probabilities(self, descriptors: np.ndarray, prompt: str, region_bias: np.ndarray | None = None) -> np.ndarray:
+        """(P + 1,) softmax over the P regions and "not here" (last); ``region_bias`` (P,) is added
+        to the regions' logits first (e.g. :mod:`horyon.localise.label_evidence`)."""
         d = torch.from_numpy(np.asarray(descriptors, np.float32))[None]
-        logits = self.head.eval()(d, torch.ones(d.shape[:2], dtype=torch.bool), self.sentence([prompt]))
-        return torch.softmax(logits[0], 0).numpy()
+        logits = self.head.eval()(d, torch.ones(d.shape[:2], dtype=torch.bool), self.sentence([prompt]))[0]
+        if region_bias is not None:
+            bias = torch.as_tensor(np.asarray(region_bias, np.float32))
+            if bias.shape != (d.shape[1],):
+                raise HoryonInputError(f"region_bias must have one value per region ({d.shape[1]}), got {tuple(bias.shape)}")
+            logits = torch.cat([logits[:-1] + bias, logits[-1:]])
+        return torch.softmax(logits, 0).numpy()
 
     def save(self, path: str | Path, overwrite: bool = False, metadata: dict[str, str] | None = None) -> Path:
         """The head's weights as safetensors, the config (JSON) in the metadata; atomic, no silent overwrite."""

@@ -95,11 +95,18 @@ class EfficientNetLite0(nn.Module):
                     out[s] = x
         return out
 
+    def pooled_features(self, images: torch.Tensor) -> torch.Tensor:
+        """images (B, 3, H, W) RGB in [0, 1] → (B, 1280) the classifier's input (head conv, mean-pooled)."""
+        x = self.features(images)[32]
+        return F.relu6(self._bn1(self._conv_head(x))).mean(dim=(2, 3))
+
+    def classify(self, pooled: torch.Tensor) -> torch.Tensor:
+        """(B, 1280) :meth:`pooled_features` → (B, 1000) ImageNet logits."""
+        return self._fc(pooled)
+
     def forward(self, images: torch.Tensor) -> torch.Tensor:
         """images (B, 3, H, W) RGB in [0, 1] → ImageNet logits (B, 1000)."""
-        x = self.features(images)[32]
-        x = F.relu6(self._bn1(self._conv_head(x)))
-        return self._fc(x.mean(dim=(2, 3)))
+        return self.classify(self.pooled_features(images))
 
 
 def lite0_weights_path() -> Path:
