@@ -110,6 +110,12 @@ def test_bench_localise_json_report(tmp_path, demo):
                  "--json", str(pairs_out)]) == 0
     pair_report = json.loads(pairs_out.read_text())
     assert pair_report["pair_summary"]["pairs"] * 2 == len(pair_report["records"])
+    sets = ["--set", "pair_decision=view", "--set", "cross_view_candidates=2"]
+    assert main(["bench", "localise", "--dataset", str(DEMO), "--split", "train", "--pairs", str(DEMO / "pairs.csv"),
+                 *sets, "--json", str(pairs_out)]) == 0
+    assert json.loads(pairs_out.read_text())["overrides"] == ["pair_decision=view", "cross_view_candidates=2"]
+    for bad in ("no_such_key=1", "pair_decision=bogus"):  # an unknown key; a value the localiser refuses
+        assert main(["bench", "localise", "--dataset", str(DEMO), "--split", "train", "--set", bad]) == 2
     with pytest.raises(SystemExit):
         main(["bench", "localise"])  # --dataset is required: no dev-machine default
     assert np.isfinite(report["summary"]["median_s"])

@@ -107,6 +107,25 @@ def test_ensemble_averages_member_logits_and_round_trips(tmp_path):
         RegionScorerConfig(members=0)
 
 
+def test_prompt_embeddings_are_kept_and_equal_the_sentence(monkeypatch):
+    import horyon.model.region_scorer as rs
+
+    scorer = RegionScorer(RegionScorerConfig(**TINY))
+    first = scorer.prompt_embedding("red box")
+    assert torch.equal(first, scorer.sentence(["red box"]))
+    calls = []
+    real = scorer.sentence
+    monkeypatch.setattr(scorer, "sentence", lambda prompts: calls.append(prompts) or real(prompts))
+    rgb, labels = two_patch_image()
+    d = scorer.descriptors(rgb, labels, 2)
+    scorer.probabilities(d, "red box")
+    assert calls == []  # kept from the first call
+    monkeypatch.setattr(rs, "PROMPTS_KEPT", 2)
+    for prompt in ("green box", "blue box", "red box"):
+        scorer.prompt_embedding(prompt)
+    assert calls == [["green box"], ["blue box"], ["red box"]] and list(scorer._prompts) == ["blue box", "red box"]
+
+
 def test_geometry_columns_come_from_the_depth_or_are_zero():
     scorer = RegionScorer(RegionScorerConfig(**TINY, geometry=True))
     rgb, labels = two_patch_image()

@@ -6,7 +6,8 @@ Prints, overall and per object: recall@0.5 (box IoU ≥ 0.5), mean IoU, the shar
 returned and the share with a box elsewhere (IoU < 0.5), and the median seconds per image.
 ``--prompts FILE`` replaces the dataset's prompt table (e.g. prompts of objects that are not in
 the scene: then "no box" is the right answer); ``--absent`` asks each instance for another object
-of the table that the image does not show. ``--json OUT`` writes the summary and every record.
+of the table that the image does not show. ``--set KEY=VALUE`` sets any option of the localiser
+(:mod:`horyon.localise.config`). ``--json OUT`` writes the summary and every record.
 """
 
 from __future__ import annotations
@@ -54,6 +55,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "found together (pair, the default), or each by its own confidence (view)")
     p.add_argument("--label-weight", type=float, help="--crop self: weight of the ImageNet classifier's evidence in the "
                    "region scores (0 = off; docs/MODEL_CARD.md, \"ImageNet label evidence\")")
+    p.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="overrides",
+                   help="any option of the localiser, after the flags above, e.g. cross_view_candidates=6 or "
+                   "labels.crop_px=96 (repeatable; keys: horyon.localise.config)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (default 1: the speed target is one thread)")
     p.add_argument("--json", type=Path, help="write the summary, per-object figures and every record here")
 
@@ -70,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
     from horyon.data.prompts import Prompts
     from horyon.io.images import atomic_write_text
     from horyon.localise.scoring import per_object, records_to_json, score_localiser, summarise
-    from horyon.core.config import with_overrides
+    from horyon.core.config import apply_overrides, with_overrides
     from horyon.pipeline.registry import localiser_options_type, make_localiser
 
     if args.threads > 0:
@@ -95,6 +99,7 @@ def run(args: argparse.Namespace) -> int:
                                "--cross-view-weight, --cross-view-embedding-weight, --pair-decision and --label-weight "
                                "are used with --crop self")
     options = with_overrides(localiser_options_type(args.crop)(), {k: v for k, v in values.items() if v is not None}, "--crop " + args.crop)
+    options = apply_overrides(options, args.overrides, "--set")
     localiser = make_localiser(args.crop, options)
     prompt_for = lambda obj: prompts.prompt_for(obj, args.prompt_type)  # noqa: E731
     if args.given_anchor_box and args.pairs is None:
@@ -132,7 +137,7 @@ def run(args: argparse.Namespace) -> int:
         report = {
             "dataset": str(args.dataset), "split": args.split, "crop": args.crop, "prompt_type": args.prompt_type,
             "prompts": None if args.prompts is None else str(args.prompts), "absent": args.absent,
-            "frames": args.frames, "min_visib": args.min_visib, "threads": args.threads,
+            "frames": args.frames, "min_visib": args.min_visib, "threads": args.threads, "overrides": list(args.overrides),
             "pairs": None if args.pairs is None else str(args.pairs), "given_anchor_box": args.given_anchor_box,
             "summary": overall, "pair_summary": pair_summary, "per_object": {str(o): {"name": names[o], **s} for o, s in objects.items()},
             "records": records_to_json(records),
