@@ -125,3 +125,25 @@ def test_both_views_are_found_together_or_not_at_all(two_views):
         SelfLocaliser(pair_decision="both")
     with pytest.raises(Exception, match="cross_view_candidates"):
         SelfLocaliser(cross_view_candidates=0)
+
+
+def test_a_given_anchor_box_vouches_for_the_query(two_views):
+    """Half-known case, ``pair_decision="pair"``: the user's box counts as probability 1, so the query is
+    found when sqrt(p_q) reaches the threshold; ``"view"`` asks p_q itself to reach it."""
+    from horyon.core.contracts import ViewHint
+    from horyon.localise.self_localise import SelfLocaliser
+    from horyon.weights import default_region_scorer_path
+
+    if default_region_scorer_path() is None:
+        pytest.skip("no packaged region scorer in this install")
+    (fa, boxes_a), (fq, _) = two_views
+    anchor_box = ViewHint(box_xywh=boxes_a[0])
+    chosen = SelfLocaliser(min_region_confidence=1e-6).localise_pair(fa, fq, "metal can", anchor_box, ViewHint())[1]
+    best = float(SelfLocaliser().scored_regions(fq, "metal can")[2][:-1].max())
+    p = chosen.score
+    assert best < np.sqrt(p) < 1.0  # the fixture leaves room between the two rules
+    t = (best + np.sqrt(p)) / 2
+    found = SelfLocaliser(min_region_confidence=t).localise_pair(fa, fq, "metal can", anchor_box, ViewHint())[1]
+    assert found.box_xywh == chosen.box_xywh
+    alone = SelfLocaliser(min_region_confidence=t, pair_decision="view")
+    assert alone.localise_pair(fa, fq, "metal can", anchor_box, ViewHint())[1].box_xywh is None

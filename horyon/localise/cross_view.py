@@ -15,7 +15,8 @@ the renders did not shape), is added with its own weight (:func:`weighted_simila
 
 With neither box given, the two views are "found" or "not found" together
 (:func:`pair_confidence`): the object is in both views by the task's premise, so a confident view
-vouches for a doubtful one, and a pair with one view missing gives no pose anyway.
+vouches for a doubtful one, and a pair with one view missing gives no pose anyway. A box the
+user gives counts as a view found with probability 1.
 """
 
 from __future__ import annotations

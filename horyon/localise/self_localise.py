@@ -377,7 +377,8 @@ class SelfLocaliser:
         chosen together among each view's ``cross_view_candidates`` most probable regions and, with
         ``pair_decision="pair"``, found or not found together; with one
         view's box (the half-known case), the other view's region is chosen with that box's
-        appearance as reference and found by the rule of a view alone. Without region scoring, or
+        appearance as reference and, with ``pair_decision="pair"``, found by the same pair rule with
+        the given box at probability 1 (sqrt(p) ≥ the threshold). Without region scoring, or
         without proposals in a view, each view is localised alone."""
         from horyon.localise.cross_view import joint_choice, pair_confidence, reference_choice
 
@@ -397,7 +398,8 @@ class SelfLocaliser:
                                           self._features(frames[u], scored[u], cand))
             j = int(cand[reference_choice(probs[:-1][cand], similarity[0], 1.0)])
             out = [self._alone(frames[k], prompt, hints[k], scored[k])] * 2
-            out[u] = self._region_answer(frames[u], prompt, props, probs, j)
+            given_box = pair_confidence(np.ones(1), probs, 0, j) if cfg.pair_decision == "pair" else None  # the user's box: p = 1
+            out[u] = self._region_answer(frames[u], prompt, props, probs, j, given_box)
             return out[0], out[1]
         if any(given) or scored[0] is None or scored[1] is None:  # each view alone, from what is computed
             return tuple(self._alone(f, prompt, h, sc) for f, h, sc in zip(frames, hints, scored))
