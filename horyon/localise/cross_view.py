@@ -24,24 +24,26 @@ from __future__ import annotations
 import numpy as np
 
 
+def unit_rows(x: np.ndarray) -> np.ndarray:
+    """(P, C) rows scaled to unit length (float64; an all-zero row stays zero)."""
+    x = np.asarray(x, np.float64)
+    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
+
+
 def appearance(descriptors: np.ndarray, appearance_dim: int) -> np.ndarray:
     """(P, D) descriptors → (P, appearance_dim) unit vectors of their leading appearance columns."""
-    x = np.asarray(descriptors, np.float64)[:, :appearance_dim]
-    return x / np.maximum(np.linalg.norm(x, axis=1, keepdims=True), 1e-9)
+    return unit_rows(np.asarray(descriptors)[:, :appearance_dim])
 
 
 def appearance_similarity(descriptors_a: np.ndarray, descriptors_q: np.ndarray, appearance_dim: int) -> np.ndarray:
     """(Pa, Pq) cosine similarity of the regions' appearance
     (:attr:`~horyon.model.region_scorer.RegionScorerConfig.appearance_dim` leading columns)."""
-    return cosine_similarity(np.asarray(descriptors_a)[:, :appearance_dim], np.asarray(descriptors_q)[:, :appearance_dim])
+    return appearance(descriptors_a, appearance_dim) @ appearance(descriptors_q, appearance_dim).T
 
 
 def cosine_similarity(x_a: np.ndarray, x_q: np.ndarray) -> np.ndarray:
     """(Pa, Pq) cosine of the rows of ``x_a`` (Pa, C) and ``x_q`` (Pq, C)."""
-    a, q = (np.asarray(x, np.float64) for x in (x_a, x_q))
-    a = a / np.maximum(np.linalg.norm(a, axis=1, keepdims=True), 1e-9)
-    q = q / np.maximum(np.linalg.norm(q, axis=1, keepdims=True), 1e-9)
-    return a @ q.T
+    return unit_rows(x_a) @ unit_rows(x_q).T
 
 
 def weighted_similarity(terms: list[tuple[float, np.ndarray | None]]) -> np.ndarray:

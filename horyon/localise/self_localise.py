@@ -259,19 +259,14 @@ class SelfLocaliser:
         """The chosen (default: the most probable) proposal's box, or "not found" when no proposal
         reaches ``min_region_confidence`` (or, given, when the pair's confidence does not)."""
         confidence = float(probs[:-1].max())
-        if pair_confidence is not None and pair_confidence < self.min_region_confidence:
-            return Localisation(
-                None, score=pair_confidence,
-                reason=(f"{frame.name}: {prompt!r} not found in the two views together (pair confidence "
-                        f"{pair_confidence:.2f} < {self.min_region_confidence:.2f}; this view's best of "
-                        f"{len(props)} depth proposals {confidence:.2f})"),
-            )
-        if pair_confidence is None and confidence < self.min_region_confidence:
-            return Localisation(
-                None, score=confidence,
-                reason=(f"{frame.name}: {prompt!r} not found (best of {len(props)} depth proposals "
-                        f"{confidence:.2f} < {self.min_region_confidence:.2f}; not here {float(probs[-1]):.2f})"),
-            )
+        decisive = confidence if pair_confidence is None else pair_confidence
+        if decisive < self.min_region_confidence:
+            threshold = f"{decisive:.2f} < {self.min_region_confidence:.2f}"
+            reason = (f"not found (best of {len(props)} depth proposals {threshold}; not here {float(probs[-1]):.2f})"
+                      if pair_confidence is None else
+                      f"not found in the two views together (pair confidence {threshold}; this view's best of "
+                      f"{len(props)} depth proposals {confidence:.2f})")
+            return Localisation(None, score=decisive, reason=f"{frame.name}: {prompt!r} {reason}")
         k = int(np.argmax(probs[:-1])) if choice is None else int(choice)
         return Localisation(tuple(float(v) for v in props.boxes_xywh[k]), score=float(probs[k]))
 
