@@ -30,6 +30,29 @@ def _rotation_deg(T: np.ndarray, T_ref: np.ndarray) -> float:
     return float(np.degrees(Rotation.from_matrix(T[:3, :3] @ T_ref[:3, :3].T).magnitude()))
 
 
+def _demo_pair():
+    """The first shipped demo pair: its two frames and the object's two masks."""
+    from horyon.cli.demo import DEMO_SPLIT, demo_data_dir
+    from horyon.data.bop import BopDataset
+    from horyon.data.pairs import read_pairs
+
+    root = demo_data_dir()
+    ds = BopDataset(root, split=DEMO_SPLIT, models="models")
+    p = read_pairs(root / "pairs.csv")[0]
+    frames = ds.frame(p.scene_a, p.im_a), ds.frame(p.scene_q, p.im_q)
+    return frames, (ds.mask(p.scene_a, p.im_a, p.inst_a), ds.mask(p.scene_q, p.im_q, p.inst_q))
+
+
+def _refine_scored_by_angle(fitness: dict[int, float]):
+    """A stand-in for ``refine_on_clouds`` that keeps the pose and scores it by its rotation angle (degrees)."""
+    import horyon.registration.icp as icp
+
+    def fake_refine(clouds, T_a2q_m, max_distance_m):
+        return icp.IcpResult(T_a2q_m, fitness[round(_rotation_deg(T_a2q_m, np.eye(4)))], 0.001, True)
+
+    return fake_refine
+
+
 def test_icp_corrects_a_registration_error_of_millimetres() -> None:
     a = _object_points()
     T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
@@ -83,16 +106,9 @@ def test_options_are_checked_and_reachable_from_the_pipeline_config() -> None:
 
 def test_the_pipeline_refines_on_the_masked_depth_and_not_without(monkeypatch) -> None:
     import horyon.registration.icp as icp
-    from horyon.cli.demo import DEMO_SPLIT, demo_data_dir
-    from horyon.data.bop import BopDataset
-    from horyon.data.pairs import read_pairs
     from horyon.pipeline import PoseEstimator
 
-    root = demo_data_dir()
-    ds = BopDataset(root, split=DEMO_SPLIT, models="models")
-    p = read_pairs(root / "pairs.csv")[0]
-    frames = ds.frame(p.scene_a, p.im_a), ds.frame(p.scene_q, p.im_q)
-    masks = ds.mask(p.scene_a, p.im_a, p.inst_a), ds.mask(p.scene_q, p.im_q, p.inst_q)
+    frames, masks = _demo_pair()
     calls = []
     refined_pose = _pose([1, 2, 3], [0.1, 0.2, 0.3])
 
@@ -116,8 +132,10 @@ def test_the_pipeline_refines_on_the_masked_depth_and_not_without(monkeypatch) -
     # every masked pixel with depth, the registration's inlier threshold, the configured options
     assert n_a == int((masks[0] & (frames[0].depth_m > 0)).sum()) and n_q == int((masks[1] & (frames[1].depth_m > 0)).sum())
     assert distance == refined.inlier_threshold_m and options.stages == 3
+    assert all(c == calls[0] for c in calls)  # the registration's distinct hypotheses, each refined alike
+    refinements = len(calls)
     plain, unmasked = estimate("oracle", ["refine.method=none"]), estimate("none", [])
-    assert len(calls) == 1  # neither of these refines: one was told not to, the other has no mask
+    assert len(calls) == refinements  # neither of these refines: one was told not to, the other has no mask
     assert plain.success and not plain.refined and not unmasked.refined
     assert np.array_equal(plain.inliers, refined.inliers)
 
@@ -134,16 +152,13 @@ def test_the_pipeline_refines_on_the_masked_depth_and_not_without(monkeypatch) -
 
     config = pipeline_config("xfeat", "box", "none", [])
     est = PoseEstimator(config, correspondences=PredictsWholeCrop())(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
-    assert est.refined and len(calls) == 2
-    assert calls[1][0] == int((est.mask_anchor & (frames[0].depth_m > 0)).sum())
+    assert est.refined and len(calls) > refinements
+    assert calls[-1][0] == int((est.mask_anchor & (frames[0].depth_m > 0)).sum())
 
 
 def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeypatch) -> None:
     import horyon.registration.icp as icp
-    from horyon.cli.demo import DEMO_SPLIT, demo_data_dir
     from horyon.correspond.xfeat import XFeatCorrespondences
-    from horyon.data.bop import BopDataset
-    from horyon.data.pairs import read_pairs
     from horyon.pipeline import PoseEstimator
     from horyon.registration.result import RegistrationResult
 
@@ -162,16 +177,9 @@ def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeyp
         n = len(lifted.scores) if subset is None else int(subset.sum())
         return RegistrationResult(poses[key], np.ones(n, bool), True, "", n, "sc2")
 
-    def fake_refine(clouds, T_a2q_m, max_distance_m):
-        return icp.IcpResult(T_a2q_m, fitness[round(_rotation_deg(T_a2q_m, np.eye(4)))], 0.001, True)
-
     monkeypatch.setattr(PoseEstimator, "_register", fake_register)
-    monkeypatch.setattr(icp, "refine_on_clouds", fake_refine)
-    root = demo_data_dir()
-    ds = BopDataset(root, split=DEMO_SPLIT, models="models")
-    p = read_pairs(root / "pairs.csv")[0]
-    frames = ds.frame(p.scene_a, p.im_a), ds.frame(p.scene_q, p.im_q)
-    masks = ds.mask(p.scene_a, p.im_a, p.inst_a), ds.mask(p.scene_q, p.im_q, p.inst_q)
+    monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle(fitness))
+    frames, masks = _demo_pair()
 
     def estimate(overrides: list[str]):
         estimator = PoseEstimator(pipeline_config("xfeat", "box", "oracle", overrides), correspondences=TwoSources())
@@ -185,3 +193,33 @@ def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeyp
     assert np.array_equal(union_only.T_a2q_m, poses["all"]) and union_only.inliers.all()
     unrefined = estimate(["refine.method=none"])  # without the depth there is no fitness to choose by
     assert np.array_equal(unrefined.T_a2q_m, poses["all"]) and not unrefined.refined
+
+
+def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(monkeypatch) -> None:
+    import horyon.registration.icp as icp
+    from horyon.pipeline import PoseEstimator
+    from horyon.registration.result import RegistrationResult
+
+    best_by_inliers, runner_up = _pose([0, 0, 1], [0, 0, 0]), _pose([0, 0, 2], [0, 0, 0])
+    fitness = {1: 0.5, 2: 0.8}  # by the pose's rotation angle in degrees: the runner-up fits the depth best
+
+    def fake_register(self, lifted, subset, threshold_m):
+        n = len(lifted.scores)
+        some = np.zeros(n, bool)
+        some[: n // 3] = True
+        alternative = RegistrationResult(runner_up, some, True, "", int(some.sum()), "sc2")
+        return RegistrationResult(best_by_inliers, np.ones(n, bool), True, "", n, "sc2", alternatives=(alternative,))
+
+    monkeypatch.setattr(PoseEstimator, "_register", fake_register)
+    monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle(fitness))
+    frames, masks = _demo_pair()
+
+    def estimate(overrides: list[str]):
+        estimator = PoseEstimator(pipeline_config("xfeat", "box", "oracle", overrides))
+        return estimator(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
+
+    chosen = estimate([])
+    assert np.array_equal(chosen.T_a2q_m, runner_up)  # its inliers are reported, not the best's
+    assert chosen.n_inliers == chosen.n_matches // 3 and chosen.inliers[: chosen.n_matches // 3].all()
+    unrefined = estimate(["refine.method=none"])  # without the depth the most inliers decide
+    assert np.array_equal(unrefined.T_a2q_m, best_by_inliers) and unrefined.n_inliers == unrefined.n_matches

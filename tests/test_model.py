@@ -99,6 +99,27 @@ def test_padding_masks_make_prompts_independent_of_batch(lite_encoder) -> None:
     assert not torch.allclose(alone.features, other.features, atol=1e-4)  # the text matters
 
 
+def test_prompt_features_are_kept_per_batch_and_returned_as_copies(lite_encoder, monkeypatch) -> None:
+    import horyon.model.encoders.lite as lite
+
+    text_encoder = lite_encoder.text_encoder
+    text_encoder._kept.clear()
+    calls = []
+    forward = text_encoder.bert.forward
+    monkeypatch.setattr(text_encoder.bert, "forward", lambda *a, **kw: calls.append(1) or forward(*a, **kw))
+    first, mask = text_encoder(["red mug", "red mug"])
+    first.zero_()  # a caller's change does not reach the kept features
+    again, mask_again = text_encoder(["red mug", "red mug"])
+    assert len(calls) == 1 and torch.equal(mask, mask_again) and again.abs().sum() > 0
+    text_encoder._kept.clear()
+    fresh, _ = text_encoder(["red mug", "red mug"])  # encoded again: the same features
+    assert torch.equal(fresh, again) and len(calls) == 2
+    monkeypatch.setattr(lite, "PROMPT_BATCHES_KEPT", 2)
+    for prompt in ("a", "b", "c"):
+        text_encoder([prompt])
+    assert [k[0] for k in text_encoder._kept] == [("b",), ("c",)]  # the oldest batch is dropped
+
+
 def test_checkpoint_roundtrip_gives_identical_outputs(lite_encoder, tmp_path) -> None:
     torch.manual_seed(1)
     cfg = HoryonConfig(**SMALL)

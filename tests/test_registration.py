@@ -216,6 +216,42 @@ def test_seeds_are_the_local_maxima_of_the_top_candidates() -> None:
     near = torch.cdist(points[cand], points) < radius
     wanted = [int(c) for c, row in zip(cand, near) if bool((scores[row] <= scores[c]).all())][:max_seeds]
     assert seeds.tolist() == wanted and len(wanted) > 1
+    assert select_seeds(scores, points, radius, max_seeds, block_rows=7).tolist() == wanted  # blocks change nothing
+
+
+def test_sc2_offers_a_second_motion_as_its_alternative() -> None:
+    """Two rigid motions among the matches (two objects, or an object and its symmetric twin):
+    the best hypothesis is the larger one; the other comes back as a distinct alternative."""
+    rng = np.random.default_rng(5)
+    T1, T2 = _random_pose(rng), _random_pose(rng)
+    a1, a2 = _object_points(rng, 300), _object_points(rng, 200) + [0.3, 0.0, 0.0]
+    out_a, out_q = _object_points(rng, 300), _object_points(rng, 300)
+    a = np.concatenate([a1, a2, out_a])
+    q = np.concatenate([_apply(T1, a1), _apply(T2, a2), out_q])
+    res = register(a, q, method="sc2", inlier_threshold_m=0.003)
+    assert res.success and rotation_error_deg(res.transform, T1) < 0.1
+    assert res.inliers[:300].all() and not res.inliers[300:500].any()
+    assert len(res.alternatives) >= 1 and all(alt.success for alt in res.alternatives)
+    second = res.alternatives[0]
+    assert rotation_error_deg(second.transform, T2) < 0.1 and second.inliers[300:500].all()
+    assert second.n_inliers == int(second.inliers.sum()) < res.n_inliers
+    one = register(a, q, method="sc2", inlier_threshold_m=0.003, hypotheses=1)
+    assert one.alternatives == () and np.array_equal(one.transform, res.transform)
+    assert register(a, q, method="ransac", inlier_threshold_m=0.003).alternatives == ()
+
+
+def test_distinct_hypotheses_skip_near_copies() -> None:
+    from horyon.registration.kabsch import distinct_best
+
+    eye = torch.eye(3, dtype=torch.float64)
+    R = eye.expand(4, 3, 3).clone()
+    t = torch.tensor([[0, 0, 0], [0.001, 0, 0], [0.05, 0, 0], [0.0505, 0, 0]], dtype=torch.float64)
+    counts = torch.tensor([9, 8, 7, 9])
+    probes = torch.rand(16, 3, dtype=torch.float64)
+    # 0 and 3 tie (the lower index first); 1 is 1 mm from 0 and 2 is 0.5 mm from 3: near copies
+    assert distinct_best(R, t, counts, probes, 0.003, 3) == [0, 3]
+    assert distinct_best(R, t, counts, probes, 0.0001, 3) == [0, 3, 1]
+    assert distinct_best(R, t, counts, probes, 0.003, 1) == [0]
 
 
 def test_cliques_recover_exactly_at_98_percent_structured_outliers() -> None:

@@ -47,7 +47,8 @@ def test_object_extent_ignores_stray_points():
 def test_a_scene_in_centimetres_is_not_all_inliers_with_a_relative_threshold(demo_pair):
     (fa, fq), (ha, hq) = demo_pair
     absolute = PoseEstimator(pipeline_config("xfeat", "oracle", "oracle", ["registration.threshold_cap_fraction=null"]))
-    relative = PoseEstimator(pipeline_config("xfeat", "oracle", "oracle", ["registration.threshold_fraction=0.068"]))
+    # the registration alone: the ICP's voxel grid is in metres, so which hypothesis it prefers is not scale-free
+    relative = PoseEstimator(pipeline_config("xfeat", "oracle", "oracle", ["registration.threshold_fraction=0.068", "refine.method=none"]))
     right = relative.estimate(fa, fq, "object", ha, hq)
     assert right.success and 0.003 < right.inlier_threshold_m < 0.03
     # the same files with depth read 10x too small (centimetres taken for millimetres)

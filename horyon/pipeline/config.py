@@ -126,7 +126,9 @@ class RefineConfig(MethodOptions):
         per_source: when the matches come from several matchers (Horyon-lite's dense matches and
             the XFeat† ones added to them), also register each matcher's matches on their own, refine
             every pose and keep the one that fits the object's depth best (highest ICP fitness; the
-            union wins ties). Without refinement only the union is registered.
+            union wins ties). The union's distinct runner-up hypotheses
+            (``registration.hypotheses``, SC² only) are refined and compared the same way. Without
+            refinement only the union is registered and its best hypothesis kept.
         options: the method's options dataclass (:class:`~horyon.registration.icp.IcpOptions`).
     """
 

@@ -260,7 +260,7 @@ class PoseEstimator:
                 subset = lifted.sources == source
                 if cfg.min_matches <= int(subset.sum()) < n:
                     subsets.append(subset)
-        union, best = None, None  # best: (registration, its subset, refined pose, accepted, fitness)
+        union, best = None, None  # best: (registration hypothesis, its subset, refined pose, accepted, fitness)
         for subset in subsets:
             with _timed(timings, "register"):
                 candidate = self._register(lifted, subset, threshold_m)
@@ -268,13 +268,16 @@ class PoseEstimator:
                 union = candidate  # its failure is the one reported when no candidate succeeds
             if not candidate.success:
                 continue
-            T, accepted, fitness = np.asarray(candidate.transform, dtype=np.float64), False, 0.0
-            if clouds is not None:
-                with _timed(timings, "refine"):
-                    icp = refine_on_clouds(clouds, T, threshold_m)
-                T, accepted, fitness = icp.T_a2q_m, icp.accepted, icp.fitness
-            if best is None or fitness > best[4]:  # strictly better: the union wins ties
-                best = (candidate, subset, T, accepted, fitness)
+            # the union's runner-up hypotheses are refined too: ICP on the depth tells them apart
+            hypotheses = (candidate, *candidate.alternatives) if clouds is not None and subset is None else (candidate,)
+            for hypothesis in hypotheses:
+                T, accepted, fitness = np.asarray(hypothesis.transform, dtype=np.float64), False, 0.0
+                if clouds is not None:
+                    with _timed(timings, "refine"):
+                        icp = refine_on_clouds(clouds, T, threshold_m)
+                    T, accepted, fitness = icp.T_a2q_m, icp.accepted, icp.fitness
+                if best is None or fitness > best[4]:  # strictly better: the union's best wins ties
+                    best = (hypothesis, subset, T, accepted, fitness)
         if best is None:
             reg, T_a2q_m, refined, inliers = union, np.eye(4), False, np.asarray(union.inliers, dtype=bool)
         else:

@@ -108,7 +108,8 @@ def register(
         **option_values: its fields by name (see the dataclasses above); unknown names raise.
 
     Returns:
-        :class:`RegistrationResult`. Degenerate input (fewer than 3 points, non-finite values,
+        :class:`RegistrationResult` (with ``sc2``, its distinct runner-up hypotheses in
+        ``alternatives``). Degenerate input (fewer than 3 points, non-finite values,
         collinear points, no consistent hypothesis, too few inliers) gives ``success=False`` and
         a ``reason``; only malformed arguments raise :class:`HoryonInputError`.
     """
@@ -147,9 +148,23 @@ def register(
         R, t, n_hyp = sc2_register(a, q, inlier_threshold_m, w, generator, opts)
     else:
         R, t, n_hyp = clique_register(a, q, inlier_threshold_m, w, generator, opts)
-    if not (bool(torch.isfinite(R).all()) and bool(torch.isfinite(t).all())):
+    if R.ndim == 2:
+        R, t = R[None], t[None]
+    if not (bool(torch.isfinite(R[0]).all()) and bool(torch.isfinite(t[0]).all())):
         return RegistrationResult.failure("no consistent hypothesis: no sample or seed had length-consistent partners (all outliers?)", n, method, n_hypotheses=n_hyp)
+    best = _checked(R[0], t[0], a, q, inlier_threshold_m, min_inliers, method, n_hyp)
+    if best.success and len(R) > 1:
+        others = (_checked(R[k], t[k], a, q, inlier_threshold_m, min_inliers, method, n_hyp) for k in range(1, len(R)))
+        best.alternatives = tuple(r for r in others if r.success)
+    return best
 
+
+def _checked(
+    R: torch.Tensor, t: torch.Tensor, a: torch.Tensor, q: torch.Tensor, inlier_threshold_m: float, min_inliers: int,
+    method: str, n_hyp: int,
+) -> RegistrationResult:
+    """The result of hypothesis ``(R, t)``: its inliers, or a failure when they are too few or collinear."""
+    n = a.shape[0]
     r = residuals_m(R, t, a, q)
     inliers = r < inlier_threshold_m
     n_in = int(inliers.sum())

@@ -34,13 +34,6 @@ def _distances(x: torch.Tensor, y: torch.Tensor) -> torch.Tensor:
     return torch.cdist(x, y, compute_mode="use_mm_for_euclid_dist")
 
 
-def pairwise_distances(points: torch.Tensor) -> torch.Tensor:
-    """(N, 3) → (N, N) Euclidean distances."""
-    p = _centred(points)
-    with _full_precision_matmul():
-        return _distances(p, p)
-
-
 def length_compatibility(
     points_a: torch.Tensor,
     points_q: torch.Tensor,
@@ -107,12 +100,19 @@ def leading_eigenvector(matrix: torch.Tensor, iterations: int = 20, tol: float =
     return v
 
 
-def select_seeds(scores: torch.Tensor, points_a: torch.Tensor, radius_m: float, max_seeds: int, candidates_per_seed: int = 4) -> torch.Tensor:
+def select_seeds(
+    scores: torch.Tensor, points_a: torch.Tensor, radius_m: float, max_seeds: int, candidates_per_seed: int = 4,
+    block_rows: int = 256,
+) -> torch.Tensor:
     """Seeds: correspondences whose score is the maximum within ``radius_m`` of their A point.
 
     Only the ``candidates_per_seed · max_seeds`` best-scored correspondences are examined, and
     only against each other: a correspondence outside that top set scores no higher than any
     candidate, so it can never suppress one (the same seeds as testing against all N, at m² cost).
+    A candidate is dropped when a strictly higher-scored one lies within the radius; the
+    candidates are sorted by score, so row block ``[i, j)`` is compared with columns ``[0, j)``
+    only, in blocks of ``block_rows`` rows whose squared distances stay in cache (at m = 4096 one
+    (m, m) matrix was 3× slower than the blocks).
 
     Args:
         scores: (N,) confidences (e.g. the leading eigenvector).
@@ -125,9 +125,14 @@ def select_seeds(scores: torch.Tensor, points_a: torch.Tensor, radius_m: float, 
     """
     n = scores.shape[0]
     m = min(n, max(max_seeds * candidates_per_seed, max_seeds))
-    cand = torch.topk(scores, m).indices
-    near = pairwise_distances(points_a[cand]) < radius_m  # (m, m)
-    s = scores[cand]
-    neighbour_best = torch.where(near, s[None, :], torch.zeros((), dtype=scores.dtype, device=scores.device)).amax(1)
-    is_max = s >= neighbour_best
-    return cand[is_max][:max_seeds]
+    s, cand = torch.topk(scores, m)  # best first
+    p = _centred(points_a[cand])
+    sq = (p * p).sum(1)
+    radius2 = radius_m * radius_m
+    suppressed = torch.zeros(m, dtype=torch.bool, device=scores.device)
+    with _full_precision_matmul():
+        for i in range(0, m, block_rows):
+            j = min(m, i + block_rows)
+            d2 = (sq[i:j, None] + sq[None, :j]).sub_(2.0 * (p[i:j] @ p[:j].T))
+            suppressed[i:j] = ((d2 < radius2) & (s[None, :j] > s[i:j, None])).any(1)
+    return cand[~suppressed][:max_seeds]

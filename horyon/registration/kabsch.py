@@ -68,6 +68,23 @@ def count_inliers(R: torch.Tensor, t: torch.Tensor, points_a: torch.Tensor, poin
     return torch.cat(counts) if counts else torch.zeros(0, dtype=torch.long, device=points_a.device)
 
 
+def distinct_best(
+    R: torch.Tensor, t: torch.Tensor, counts: torch.Tensor, probes: torch.Tensor, min_shift_m: float, k: int
+) -> list[int]:
+    """Indices of up to ``k`` hypotheses (K, 3, 3), (K, 3): the most inliers first, then each next
+    best whose mean displacement of ``probes`` (P, 3) from every one chosen before exceeds
+    ``min_shift_m`` (metres). Ties in ``counts`` go to the lower index, so ``k = 1`` is the argmax."""
+    order = torch.argsort(counts, descending=True, stable=True)
+    moved = (probes.to(R.dtype) @ R[order].transpose(1, 2)) + t[order][:, None, :]  # (K, P, 3)
+    alive = torch.ones(len(order), dtype=torch.bool, device=R.device)
+    chosen: list[int] = []
+    while len(chosen) < k and bool(alive.any()):
+        i = int(torch.nonzero(alive)[0])
+        chosen.append(int(order[i]))
+        alive &= torch.linalg.vector_norm(moved - moved[i], dim=-1).mean(1) > min_shift_m
+    return chosen
+
+
 def refine(
     R: torch.Tensor,
     t: torch.Tensor,

@@ -21,6 +21,10 @@ class RegistrationResult:
         method: the method that produced it (``"kabsch"``, ``"ransac"``, ``"sc2"``).
         inlier_rmse_m: RMS residual of the inliers in metres (``nan`` when there are none).
         n_hypotheses: rigid hypotheses scored (1 for ``kabsch``).
+        alternatives: the runner-up hypotheses that move the points elsewhere, each a successful
+            result of its own (``sc2`` with ``hypotheses`` > 1; empty otherwise), best first. The
+            transform above has the most inliers; a caller with other evidence (the pipeline's
+            ICP on the masked depth) may prefer one of these.
     """
 
     transform: np.ndarray
@@ -31,6 +35,7 @@ class RegistrationResult:
     method: str
     inlier_rmse_m: float = float("nan")
     n_hypotheses: int = 0
+    alternatives: tuple["RegistrationResult", ...] = ()
 
     @classmethod
     def failure(cls, reason: str, n: int, method: str, inliers: np.ndarray | None = None, n_hypotheses: int = 0) -> "RegistrationResult":

@@ -12,7 +12,10 @@ Steps, all batched in torch on the points' device:
    inside that set;
 4. weighted Kabsch per seed (weights = leading eigenvector of the local SC² block), all seeds
    at once; the hypothesis with most inliers over all N wins;
-5. iteratively reweighted least-squares refinement on its inliers.
+5. iteratively reweighted least-squares refinement on its inliers; with ``hypotheses`` > 1 the
+   runner-up hypotheses that move the object elsewhere (mean shift of the anchor points above the
+   inlier threshold) are refined too and returned after the best, for a caller that can judge
+   them by other evidence (the pipeline refines each on the masked depth and keeps the best fit).
 
 Cost. With N ≤ ``landmarks`` this is exact and holds one (N, N) float32 matrix (N = 2000:
 16 MB). Above, the neighbour index ``k`` of steps 2–3 runs over a fixed random subset of
@@ -30,7 +33,7 @@ import torch
 
 from horyon.errors import HoryonInputError
 from horyon.registration.consistency import batched_length_compatibility, leading_eigenvector, length_compatibility, select_seeds
-from horyon.registration.kabsch import count_inliers, fit_sets, refine
+from horyon.registration.kabsch import count_inliers, distinct_best, fit_sets, refine
 
 
 @dataclass
@@ -41,9 +44,12 @@ class SC2Options:
         compatibility_m: length-consistency tolerance in metres (None: the inlier threshold).
         max_seeds: most seeds (hypotheses) evaluated. Dense matches (thousands, 5–10 % inliers)
             need a hypothesis from nearly every local maximum: on lmo-s2 Horyon-lite gained
-            +2.1 AR from 32 to 512 seeds and +1.5 more from 128 to 1024 (with both matching
-            directions); XFeat† and SIFT† (about 100 matches) score the same at 32 and 1024
-            (docs/MODEL_CARD.md, "Inference settings").
+            +2.1 AR from 32 to 512 seeds and +1.5 more from 128 to 1024 with one hypothesis
+            kept; with three (``hypotheses``) and the pipeline's ICP choosing among them, 512
+            seeds score above 1024 with one (docs/REGISTRATION.md); XFeat† and SIFT† (about
+            100 matches) score the same at 32 and 1024 (docs/MODEL_CARD.md, "Inference settings").
+        hypotheses: most hypotheses returned: the best (most inliers) and the next best that
+            are distinct from it and from each other (step 5).
         nms_radius_m: seed non-maximum-suppression radius in metres, measured on A
             (None: the inlier threshold).
         consensus_k1: consensus-set size after the global SC² ranking.
@@ -55,7 +61,8 @@ class SC2Options:
     """
 
     compatibility_m: float | None = None
-    max_seeds: int = 1024
+    max_seeds: int = 512
+    hypotheses: int = 3
     nms_radius_m: float | None = None
     consensus_k1: int = 40
     consensus_k2: int = 20
@@ -64,7 +71,7 @@ class SC2Options:
     landmarks: int = 500
 
     def __post_init__(self) -> None:
-        for name in ("max_seeds", "consensus_k1", "consensus_k2", "power_iterations", "landmarks"):
+        for name in ("max_seeds", "hypotheses", "consensus_k1", "consensus_k2", "power_iterations", "landmarks"):
             if not isinstance(getattr(self, name), int) or getattr(self, name) < 1:
                 raise HoryonInputError(f"sc2 option {name} must be a positive integer, got {getattr(self, name)!r}")
         if not isinstance(self.refine_iterations, int) or self.refine_iterations < 0:
@@ -122,8 +129,9 @@ def sc2_register(
     """Robust rigid fit of (N, 3) float64 correspondences (N ≥ 3, finite), see the module docstring.
 
     Returns:
-        R (3, 3), t (3,) float64 of the best refined hypothesis (NaN R when no seed gave a usable
-        hypothesis), and the number of hypotheses scored.
+        R (k, 3, 3), t (k, 3) float64 of the refined hypotheses, the best first and then the
+        distinct runner-ups (1 ≤ k ≤ ``options.hypotheses``; a NaN R (1, 3, 3) when no seed gave a
+        usable hypothesis), and the number of hypotheses scored.
     """
     n = points_a.shape[0]
     dev = points_a.device
@@ -147,9 +155,14 @@ def sc2_register(
     idx, w = _consensus_sets(a32, q32, c_seeds, c_landmarks, landmark_idx, seeds, tol, k1, k2)
     R, t, usable = fit_sets(points_a, points_q, idx, w, weights)
     if not bool(usable.any()):
-        return torch.full((3, 3), float("nan"), dtype=points_a.dtype, device=dev), torch.zeros(3, dtype=points_a.dtype, device=dev), 0
+        return torch.full((1, 3, 3), float("nan"), dtype=points_a.dtype, device=dev), torch.zeros((1, 3), dtype=points_a.dtype, device=dev), 0
     R, t = R[usable], t[usable]
     counts = count_inliers(R, t, a32, q32, inlier_threshold_m)
-    best = int(torch.argmax(counts))
-    R, t = refine(R[best], t[best], points_a, points_q, inlier_threshold_m, weights, options.refine_iterations, robust=True)
-    return R, t, int(usable.sum())
+    probes = points_a[:: max(1, n // PROBES)][:PROBES]
+    chosen = distinct_best(R, t, counts, probes, inlier_threshold_m, options.hypotheses)
+    fits = [refine(R[i], t[i], points_a, points_q, inlier_threshold_m, weights, options.refine_iterations, robust=True) for i in chosen]
+    return torch.stack([f[0] for f in fits]), torch.stack([f[1] for f in fits]), int(usable.sum())
+
+
+#: Anchor points (evenly strided) whose mean displacement tells two hypotheses apart.
+PROBES = 64
