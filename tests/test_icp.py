@@ -172,7 +172,7 @@ def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeyp
     poses = {"all": _pose([0, 0, 1], [0, 0, 0]), 0: _pose([0, 0, 2], [0, 0, 0]), 1: _pose([0, 0, 3], [0, 0, 0])}
     fitness = {1: 0.5, 2: 0.4, 3: 0.9}  # by the pose's rotation angle in degrees: source 1 fits best
 
-    def fake_register(self, lifted, subset, threshold_m):
+    def fake_register(self, lifted, subset, threshold_m, alternatives=True):
         key = "all" if subset is None else int(lifted.sources[subset][0])
         n = len(lifted.scores) if subset is None else int(subset.sum())
         return RegistrationResult(poses[key], np.ones(n, bool), True, "", n, "sc2")
@@ -203,7 +203,7 @@ def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(
     best_by_inliers, runner_up = _pose([0, 0, 1], [0, 0, 0]), _pose([0, 0, 2], [0, 0, 0])
     fitness = {1: 0.5, 2: 0.8}  # by the pose's rotation angle in degrees: the runner-up fits the depth best
 
-    def fake_register(self, lifted, subset, threshold_m):
+    def fake_register(self, lifted, subset, threshold_m, alternatives=True):
         n = len(lifted.scores)
         some = np.zeros(n, bool)
         some[: n // 3] = True

@@ -7,6 +7,7 @@ Horyon model. :class:`PoseEstimator` is the object, :func:`estimate_pose` its fu
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from contextlib import contextmanager
 from typing import Any, Iterator
@@ -112,11 +113,15 @@ class PoseEstimator:
             raise HoryonInputError(f"{role} ({frame.name}): mask mode 'oracle' needs a mask for this view (or use mask 'none')")
         return ""
 
-    def _register(self, lifted, subset: np.ndarray | None, threshold_m: float):
-        """The registration of the lifted matches (``subset``: a bool selection, None: all)."""
+    def _register(self, lifted, subset: np.ndarray | None, threshold_m: float, alternatives: bool = True):
+        """The registration of the lifted matches (``subset``: a bool selection, None: all);
+        without ``alternatives`` only its best hypothesis is refined and returned."""
         from horyon.registration import register
 
         reg_cfg = self.config.registration
+        options = reg_cfg.options
+        if not alternatives and getattr(options, "hypotheses", 1) > 1:
+            options = dataclasses.replace(options, hypotheses=1)
         pick = slice(None) if subset is None else subset
         return register(
             lifted.points_anchor_m[pick],
@@ -126,7 +131,7 @@ class PoseEstimator:
             weights=None if lifted.weights is None else lifted.weights[pick],
             seed=reg_cfg.seed,
             min_inliers=reg_cfg.min_inliers,
-            options=reg_cfg.options,
+            options=options,
         )
 
     def _localise(self, localiser: Localiser, frame: RGBDFrame, prompt: str, hint: ViewHint, role: str) -> Localisation:
@@ -262,8 +267,8 @@ class PoseEstimator:
                     subsets.append(subset)
         union, best = None, None  # best: (registration hypothesis, its subset, refined pose, accepted, fitness)
         for subset in subsets:
-            with _timed(timings, "register"):
-                candidate = self._register(lifted, subset, threshold_m)
+            with _timed(timings, "register"):  # only the union's alternatives are refined (below)
+                candidate = self._register(lifted, subset, threshold_m, alternatives=clouds is not None and subset is None)
             if union is None:
                 union = candidate  # its failure is the one reported when no candidate succeeds
             if not candidate.success:
