@@ -108,22 +108,24 @@ def test_ensemble_averages_member_logits_and_round_trips(tmp_path):
 
 
 def test_prompt_embeddings_are_kept_and_equal_the_sentence(monkeypatch):
-    import horyon.model.region_scorer as rs
+    import horyon.model.encoders.lite as lite
 
     scorer = RegionScorer(RegionScorerConfig(**TINY))
+    text_encoder = scorer.encoder.text_encoder
+    text_encoder._kept.clear()
+    calls = []
+    forward = text_encoder.bert.forward
+    monkeypatch.setattr(text_encoder.bert, "forward", lambda *a, **kw: calls.append(1) or forward(*a, **kw))
     first = scorer.prompt_embedding("red box")
     assert torch.equal(first, scorer.sentence(["red box"]))
-    calls = []
-    real = scorer.sentence
-    monkeypatch.setattr(scorer, "sentence", lambda prompts: calls.append(prompts) or real(prompts))
     rgb, labels = two_patch_image()
     d = scorer.descriptors(rgb, labels, 2)
     scorer.probabilities(d, "red box")
-    assert calls == []  # kept from the first call
-    monkeypatch.setattr(rs, "PROMPTS_KEPT", 2)
+    assert len(calls) == 1  # kept from the first call
+    monkeypatch.setattr(lite, "PROMPT_BATCHES_KEPT", 2)
     for prompt in ("green box", "blue box", "red box"):
         scorer.prompt_embedding(prompt)
-    assert calls == [["green box"], ["blue box"], ["red box"]] and list(scorer._prompts) == ["blue box", "red box"]
+    assert len(calls) == 4 and [k[0] for k in text_encoder._kept] == [("blue box",), ("red box",)]
 
 
 def test_geometry_columns_come_from_the_depth_or_are_zero():

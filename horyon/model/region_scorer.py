@@ -28,7 +28,6 @@ drawing a mask. Output: logits (B, P + 1), the last column "not here".
 from __future__ import annotations
 
 import json
-from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -176,9 +175,6 @@ class RegionScorerEnsemble(nn.Module):
         return torch.stack([m(regions, valid, text) for m in self.members]).mean(0)
 
 
-PROMPTS_KEPT = 256  # sentence embeddings kept by RegionScorer.prompt_embedding
-
-
 def head_members(head: nn.Module) -> list[nn.Module]:
     """The heads to train: an ensemble's members, or the head itself."""
     return list(head.members) if isinstance(head, RegionScorerEnsemble) else [head]
@@ -199,7 +195,6 @@ class RegionScorer(nn.Module):
         # one head keeps the state-dict layout of single-head checkpoints
         head_type = RegionScorerHead if config.members == 1 else RegionScorerEnsemble
         self.head = head_type(config, int(encoder.text_dim))
-        self._prompts: OrderedDict[str, torch.Tensor] = OrderedDict()
 
     @torch.no_grad()
     def sentence(self, prompts: list[str]) -> torch.Tensor:
@@ -209,16 +204,10 @@ class RegionScorer(nn.Module):
         return (text * m).sum(1) / m.sum(1).clamp_min(1.0)
 
     def prompt_embedding(self, prompt: str) -> torch.Tensor:
-        """(1, T) :meth:`sentence` of one prompt, kept for the last ``PROMPTS_KEPT`` prompts: the text
-        encoder is frozen, and both views of a pair (and a benchmark's many views) share a prompt."""
-        if prompt in self._prompts:
-            self._prompts.move_to_end(prompt)
-            return self._prompts[prompt]
-        embedding = self.sentence([prompt])
-        self._prompts[prompt] = embedding
-        while len(self._prompts) > PROMPTS_KEPT:
-            self._prompts.popitem(last=False)
-        return embedding
+        """(1, T) :meth:`sentence` of one prompt. Both views of a pair (and a benchmark's many views)
+        share a prompt; the text encoder keeps its recent prompts' features
+        (:class:`~horyon.model.encoders.lite.MiniLMTextEncoder`), so it is encoded once."""
+        return self.sentence([prompt])
 
     @torch.no_grad()
     def cnn_maps(self, rgb: np.ndarray) -> dict[int, torch.Tensor]:

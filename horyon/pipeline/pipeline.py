@@ -273,9 +273,8 @@ class PoseEstimator:
                 union = candidate  # its failure is the one reported when no candidate succeeds
             if not candidate.success:
                 continue
-            # the union's runner-up hypotheses are refined too: ICP on the depth tells them apart
-            hypotheses = (candidate, *candidate.alternatives) if clouds is not None and subset is None else (candidate,)
-            for hypothesis in hypotheses:
+            # the union's runner-up hypotheses (asked for above) are refined too: ICP on the depth tells them apart
+            for hypothesis in (candidate, *candidate.alternatives):
                 T, accepted, fitness = np.asarray(hypothesis.transform, dtype=np.float64), False, 0.0
                 if clouds is not None:
                     with _timed(timings, "refine"):

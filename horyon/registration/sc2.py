@@ -36,6 +36,10 @@ from horyon.registration.consistency import batched_length_compatibility, leadin
 from horyon.registration.kabsch import count_inliers, distinct_best, fit_sets, refine
 
 
+#: Anchor points (evenly strided) whose mean displacement tells two hypotheses apart.
+PROBES = 64
+
+
 @dataclass
 class SC2Options:
     """Options of :func:`sc2_register` (pass them to ``register`` as keyword arguments).
@@ -163,6 +167,3 @@ def sc2_register(
     fits = [refine(R[i], t[i], points_a, points_q, inlier_threshold_m, weights, options.refine_iterations, robust=True) for i in chosen]
     return torch.stack([f[0] for f in fits]), torch.stack([f[1] for f in fits]), int(usable.sum())
 
-
-#: Anchor points (evenly strided) whose mean displacement tells two hypotheses apart.
-PROBES = 64
