@@ -223,3 +223,40 @@ def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(
     assert chosen.n_inliers == chosen.n_matches // 3 and chosen.inliers[: chosen.n_matches // 3].all()
     unrefined = estimate(["refine.method=none"])  # without the depth the most inliers decide
     assert np.array_equal(unrefined.T_a2q_m, best_by_inliers) and unrefined.n_inliers == unrefined.n_matches
+
+
+@pytest.mark.parametrize("rule, asked", [("union", {"all"}), ("minority", {"all", 1}), ("all", {"all", 0, 1})])
+def test_runner_ups_are_asked_of_the_registrations_the_rule_names(monkeypatch, rule, asked) -> None:
+    """Source 0 holds most of the matches, source 1 a minority (a quarter of source 0's, repeated)."""
+    import horyon.registration.icp as icp
+    from horyon.correspond.xfeat import XFeatCorrespondences
+    from horyon.pipeline import PoseEstimator
+    from horyon.registration.result import RegistrationResult
+
+    class MajorityAndMinority(XFeatCorrespondences):
+        def __call__(self, anchor, query, prompt):
+            m = super().__call__(anchor, query, prompt)
+            k = len(m.scores) // 4
+            m.uv_anchor, m.uv_query = np.r_[m.uv_anchor, m.uv_anchor[:k]], np.r_[m.uv_query, m.uv_query[:k]]
+            m.scores, m.sources = np.r_[m.scores, m.scores[:k]], np.repeat([0, 1], [len(m.scores), k])
+            return m
+
+    calls: dict = {}
+
+    def fake_register(self, lifted, subset, threshold_m, alternatives=True):
+        calls["all" if subset is None else int(lifted.sources[subset][0])] = alternatives
+        n = len(lifted.scores) if subset is None else int(subset.sum())
+        return RegistrationResult(np.eye(4), np.ones(n, bool), True, "", n, "sc2")
+
+    monkeypatch.setattr(PoseEstimator, "_register", fake_register)
+    monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle({0: 0.5}))
+    frames, masks = _demo_pair()
+    config = pipeline_config("xfeat", "box", "oracle", [f"refine.runner_ups={rule}"])
+    PoseEstimator(config, correspondences=MajorityAndMinority())(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
+    assert set(calls) == {"all", 0, 1}
+    assert {key for key, alternatives in calls.items() if alternatives} == asked
+
+
+def test_an_unknown_runner_up_rule_is_refused() -> None:
+    with pytest.raises(HoryonInputError, match="refine.runner_ups"):
+        pipeline_config("horyon", overrides=["refine.runner_ups=some"])

@@ -14,7 +14,8 @@ key                    meaning
 ``mask``               ``auto``, ``oracle``, ``predicted`` or ``none``
 ``crop.*``             ``size_px`` (None: the stage's native size), ``margin``, ``border``
 ``registration.*``     ``method``, ``inlier_threshold_m``, ``min_inliers``, ``seed``, its options
-``refine.*``           ``method`` (``icp``, ``none``) and its options (``voxel_m``, ``stages``, ...)
+``refine.*``           ``method`` (``icp``, ``none``), which poses are compared (``per_source``,
+                       ``runner_ups``) and how (``free_space``), its options (``voxel_m``, ...)
 ``min_matches``        fewer lifted matches than this is a failure ("too few matches")
 ``device``             torch device of every network stage
 =====================  ==========================================================================
@@ -38,6 +39,7 @@ from horyon.pipeline.registry import (
 )
 
 CROP_BORDERS = ("pad", "shift")
+RUNNER_UPS = ("union", "minority", "all")
 #: Side of the square crop when neither the config nor the correspondence stage names one (pixels).
 DEFAULT_CROP_SIZE_PX = 256
 
@@ -125,15 +127,23 @@ class RefineConfig(MethodOptions):
         method: "icp" (point-to-plane ICP from the registration's inlier threshold) or "none".
         per_source: when the matches come from several matchers (Horyon-lite's dense matches and
             the XFeat† ones added to them), also register each matcher's matches on their own, refine
-            every pose and keep the one that fits the object's depth best (highest ICP fitness; the
-            union wins ties). The union's distinct runner-up hypotheses
-            (``registration.hypotheses``, SC² only) are refined and compared the same way. Without
-            refinement only the union is registered and its best hypothesis kept.
+            every pose and keep the one that fits the object's depth best (the union wins ties).
+            Without refinement only the union is registered and its best hypothesis kept.
+        runner_ups: whose distinct runner-up hypotheses (``registration.hypotheses``, SC² only) are
+            refined and compared the same way: "union" (the union registration's), "minority" (also
+            those of each matcher holding less than half of the matches: Horyon-lite's XFeat† matches;
+            a matcher with most of them mostly repeats the union's hypotheses) or "all".
+        free_space: compare the refined poses by ICP fitness minus their free-space violations:
+            the share of each view's object points that the pose puts in front of the other view's
+            measured depth by more than the inlier threshold, both directions
+            (:mod:`horyon.registration.free_space`). False: fitness alone.
         options: the method's options dataclass (:class:`~horyon.registration.icp.IcpOptions`).
     """
 
     method: str = "icp"
     per_source: bool = True
+    runner_ups: str = "minority"
+    free_space: bool = True
     options: Any = None
 
     @staticmethod
@@ -157,6 +167,8 @@ class PipelineConfig:
     def __post_init__(self) -> None:
         if self.mask not in (AUTO, *MASK_MODES):
             raise HoryonInputError(f"mask: expected one of {[AUTO, *MASK_MODES]}, got {self.mask!r}")
+        if self.refine.runner_ups not in RUNNER_UPS:
+            raise HoryonInputError(f"refine.runner_ups: expected one of {list(RUNNER_UPS)}, got {self.refine.runner_ups!r}")
         if self.crop.border not in CROP_BORDERS:
             raise HoryonInputError(f"crop.border: expected one of {list(CROP_BORDERS)}, got {self.crop.border!r}")
         for key in ("threshold_fraction", "threshold_cap_fraction"):

@@ -134,6 +134,14 @@ class PoseEstimator:
             options=options,
         )
 
+    def _runner_ups(self, clouds: Any, subset: np.ndarray | None, n: int) -> bool:
+        """Whether the registration of ``subset`` (None: all ``n`` matches) returns runner-up
+        hypotheses: only with clouds to refine them on, and as ``refine.runner_ups`` says."""
+        rule = self.config.refine.runner_ups
+        if clouds is None:
+            return False
+        return subset is None or rule == "all" or (rule == "minority" and 2 * int(subset.sum()) < n)
+
     def _localise(self, localiser: Localiser, frame: RGBDFrame, prompt: str, hint: ViewHint, role: str) -> Localisation:
         try:
             return localiser(frame, prompt, hint)
@@ -265,23 +273,25 @@ class PoseEstimator:
                 subset = lifted.sources == source
                 if cfg.min_matches <= int(subset.sum()) < n:
                     subsets.append(subset)
-        union, best = None, None  # best: (registration hypothesis, its subset, refined pose, accepted, fitness)
+        union, best = None, None  # best: (registration hypothesis, its subset, refined pose, accepted, score)
         for subset in subsets:
-            with _timed(timings, "register"):  # only the union's alternatives are refined (below)
-                candidate = self._register(lifted, subset, threshold_m, alternatives=clouds is not None and subset is None)
+            with _timed(timings, "register"):  # runner-up hypotheses only where they are refined (below)
+                candidate = self._register(lifted, subset, threshold_m, alternatives=self._runner_ups(clouds, subset, n))
             if union is None:
                 union = candidate  # its failure is the one reported when no candidate succeeds
             if not candidate.success:
                 continue
-            # the union's runner-up hypotheses (asked for above) are refined too: ICP on the depth tells them apart
+            # the runner-up hypotheses asked for above are refined too: the depth tells them apart
             for hypothesis in (candidate, *candidate.alternatives):
-                T, accepted, fitness = np.asarray(hypothesis.transform, dtype=np.float64), False, 0.0
+                T, accepted, score = np.asarray(hypothesis.transform, dtype=np.float64), False, 0.0
                 if clouds is not None:
                     with _timed(timings, "refine"):
                         icp = refine_on_clouds(clouds, T, threshold_m)
-                    T, accepted, fitness = icp.T_a2q_m, icp.accepted, icp.fitness
-                if best is None or fitness > best[4]:  # strictly better: the union's best wins ties
-                    best = (hypothesis, subset, T, accepted, fitness)
+                        T, accepted, score = icp.T_a2q_m, icp.accepted, icp.fitness
+                        if cfg.refine.free_space:
+                            score -= _free_space_violations(points, T, anchor, query, threshold_m)
+                if best is None or score > best[4]:  # strictly better: the union's best wins ties
+                    best = (hypothesis, subset, T, accepted, score)
         if best is None:
             reg, T_a2q_m, refined, inliers = union, np.eye(4), False, np.asarray(union.inliers, dtype=bool)
         else:
@@ -299,6 +309,17 @@ class PoseEstimator:
             **matches,
             **common,
         )
+
+
+def _free_space_violations(
+    points: list[np.ndarray], T_a2q_m: np.ndarray, anchor: RGBDFrame, query: RGBDFrame, margin_m: float
+) -> float:
+    """The share of the anchor's object points that ``T_a2q_m`` puts in front of the query's depth,
+    plus the same for the query's points in the anchor view (:mod:`horyon.registration.free_space`)."""
+    from horyon.registration.free_space import free_space_violations
+
+    return (free_space_violations(points[0], T_a2q_m, query.depth_m, query.intrinsics.K, margin_m)
+            + free_space_violations(points[1], np.linalg.inv(T_a2q_m), anchor.depth_m, anchor.intrinsics.K, margin_m))
 
 
 def estimate_pose(
