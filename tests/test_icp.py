@@ -68,6 +68,24 @@ def test_icp_corrects_a_registration_error_of_millimetres() -> None:
     assert res.T_a2q_m.dtype == np.float64 and res.T_a2q_m.shape == (4, 4)
 
 
+@pytest.mark.parametrize("stages", [1, 2])
+def test_the_reported_fitness_is_the_refined_poses_at_the_largest_distance(stages) -> None:
+    """One stage reuses the ICP's own score of its last pose; more stages score it again at ``d``."""
+    import open3d as o3d
+
+    from horyon.registration.icp import object_clouds, refine_on_clouds
+
+    a = _object_points()
+    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
+    rng = np.random.default_rng(1)
+    q = a @ T_true[:3, :3].T + T_true[:3, 3] + rng.normal(0, 0.002, a.shape)
+    clouds = object_clouds(a, q[a[:, 0] < 0.02], IcpOptions(stages=stages))  # the query sees 70 % of the patch
+    res = refine_on_clouds(clouds, T_true @ _pose([1, 0, 0], [0.004, 0, 0]), 0.006)
+    again = o3d.pipelines.registration.evaluate_registration(clouds.anchor, clouds.query, 0.006, res.T_a2q_m)
+    assert res.accepted and 0.3 < res.fitness < 1.0
+    assert res.fitness == pytest.approx(again.fitness, abs=1e-9)
+
+
 def test_icp_keeps_the_start_when_it_cannot_help() -> None:
     a = _object_points()
     T = _pose([0, 0, 0], [0.0, 0.0, 0.0])

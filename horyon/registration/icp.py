@@ -119,13 +119,15 @@ def refine_on_clouds(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: 
     criteria = reg.ICPConvergenceCriteria(max_iteration=int(opts.iterations))
     for stage in range(int(opts.stages)):
         d = max_distance_m / 2**stage
-        T = reg.registration_icp(a, q, d, T, reg.TransformationEstimationPointToPlane(), criteria).transformation
+        end = reg.registration_icp(a, q, d, T, reg.TransformationEstimationPointToPlane(), criteria)
+        T = end.transformation
     T = np.asarray(T, dtype=np.float64)
     keep = IcpResult(T0, float(start.fitness), float(start.inlier_rmse), False)
     if not np.isfinite(T).all():
         keep.reason = "ICP diverged"
         return keep
-    end = reg.evaluate_registration(a, q, max_distance_m, T)
+    if int(opts.stages) > 1:  # one stage: the ICP's own result is already scored at max_distance_m
+        end = reg.evaluate_registration(a, q, max_distance_m, T)
     if end.fitness < start.fitness:
         keep.reason = f"ICP lowered the fitness ({start.fitness:.3f} → {end.fitness:.3f})"
         return keep
