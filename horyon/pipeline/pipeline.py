@@ -18,6 +18,7 @@ from horyon.core.contracts import Correspondences, CropView, Localisation, Local
 from horyon.errors import HoryonInputError
 from horyon.geometry.camera import backproject_depth_map
 from horyon.geometry.crop import SquareCrop, box_from_mask, square_crop_from_box
+from horyon.geometry.pose import invert_pose
 from horyon.pipeline.config import DEFAULT_CROP_SIZE_PX, PipelineConfig
 from horyon.pipeline.lift import crop_mask_to_full, crop_uv_to_full_pixels, in_mask, lift_pixel_matches, object_extent_m
 from horyon.pipeline.registry import AUTO, make_correspondences, make_localiser
@@ -319,7 +320,7 @@ def _free_space_violations(
     from horyon.registration.free_space import free_space_violations
 
     return (free_space_violations(points[0], T_a2q_m, query.depth_m, query.intrinsics.K, margin_m)
-            + free_space_violations(points[1], np.linalg.inv(T_a2q_m), anchor.depth_m, anchor.intrinsics.K, margin_m))
+            + free_space_violations(points[1], invert_pose(T_a2q_m), anchor.depth_m, anchor.intrinsics.K, margin_m))
 
 
 def estimate_pose(

@@ -22,6 +22,7 @@ from __future__ import annotations
 import numpy as np
 
 from horyon.errors import HoryonInputError
+from horyon.geometry.camera import project_points, transform_points
 
 
 def free_space_violations(
@@ -37,13 +38,10 @@ def free_space_violations(
         raise HoryonInputError(f"free_space_violations: T_m must be 4x4, got {T.shape}")
     if not margin_m >= 0:
         raise HoryonInputError(f"free_space_violations: margin_m must be ≥ 0 (metres), got {margin_m}")
-    p = points @ T[:3, :3].T + T[:3, 3]
+    p = transform_points(T, points)
+    p = p[p[:, 2] > 0]
     z = p[:, 2]
-    front = z > 0
-    p, z = p[front], z[front]
-    K = np.asarray(K, dtype=np.float64)
-    u = np.floor(K[0, 0] * p[:, 0] / z + K[0, 2]).astype(np.int64)
-    v = np.floor(K[1, 1] * p[:, 1] / z + K[1, 2]).astype(np.int64)
+    u, v = np.floor(project_points(p, K)).astype(np.int64).T
     H, W = depth_m.shape
     inside = (u >= 0) & (v >= 0) & (u < W) & (v < H)
     observed = depth_m[v[inside], u[inside]]
