@@ -43,6 +43,20 @@ def _demo_pair():
     return frames, (ds.mask(p.scene_a, p.im_a, p.inst_a), ds.mask(p.scene_q, p.im_q, p.inst_q))
 
 
+def _two_sources():
+    """XFeat† correspondences that list every match twice, as source 0 and as source 1 (two matchers)."""
+    from horyon.correspond.xfeat import XFeatCorrespondences
+
+    class TwoSources(XFeatCorrespondences):
+        def __call__(self, anchor, query, prompt):
+            m = super().__call__(anchor, query, prompt)
+            m.uv_anchor, m.uv_query = np.r_[m.uv_anchor, m.uv_anchor], np.r_[m.uv_query, m.uv_query]
+            m.scores, m.sources = np.r_[m.scores, m.scores], np.repeat([0, 1], len(m.scores))
+            return m
+
+    return TwoSources()
+
+
 def _refine_scored_by_angle(fitness: dict[int, float]):
     """A stand-in for ``refine_on_clouds`` that keeps the pose and scores it by its rotation angle (degrees)."""
     import horyon.registration.icp as icp
@@ -176,16 +190,8 @@ def test_the_pipeline_refines_on_the_masked_depth_and_not_without(monkeypatch) -
 
 def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeypatch) -> None:
     import horyon.registration.icp as icp
-    from horyon.correspond.xfeat import XFeatCorrespondences
     from horyon.pipeline import PoseEstimator
     from horyon.registration.result import RegistrationResult
-
-    class TwoSources(XFeatCorrespondences):
-        def __call__(self, anchor, query, prompt):  # every match twice: as source 0 and as source 1
-            m = super().__call__(anchor, query, prompt)
-            m.uv_anchor, m.uv_query = np.r_[m.uv_anchor, m.uv_anchor], np.r_[m.uv_query, m.uv_query]
-            m.scores, m.sources = np.r_[m.scores, m.scores], np.repeat([0, 1], len(m.scores))
-            return m
 
     poses = {"all": _pose([0, 0, 1], [0, 0, 0]), 0: _pose([0, 0, 2], [0, 0, 0]), 1: _pose([0, 0, 3], [0, 0, 0])}
     fitness = {1: 0.5, 2: 0.4, 3: 0.9}  # by the pose's rotation angle in degrees: source 1 fits best
@@ -200,7 +206,7 @@ def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeyp
     frames, masks = _demo_pair()
 
     def estimate(overrides: list[str]):
-        estimator = PoseEstimator(pipeline_config("xfeat", "box", "oracle", overrides), correspondences=TwoSources())
+        estimator = PoseEstimator(pipeline_config("xfeat", "box", "oracle", overrides), correspondences=_two_sources())
         return estimator(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
 
     best = estimate([])
@@ -233,7 +239,7 @@ def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(
     frames, masks = _demo_pair()
 
     def estimate(overrides: list[str]):
-        estimator = PoseEstimator(pipeline_config("xfeat", "box", "oracle", overrides))
+        estimator = PoseEstimator(pipeline_config("xfeat", "box", "oracle", ["refine.match_support=0", *overrides]))
         return estimator(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
 
     chosen = estimate([])
@@ -278,3 +284,41 @@ def test_runner_ups_are_asked_of_the_registrations_the_rule_names(monkeypatch, r
 def test_an_unknown_runner_up_rule_is_refused() -> None:
     with pytest.raises(HoryonInputError, match="refine.runner_ups"):
         pipeline_config("horyon", overrides=["refine.runner_ups=some"])
+
+
+def test_match_support_decides_between_poses_that_fit_the_depth_alike(monkeypatch) -> None:
+    """Two hypotheses whose refined poses score the same on the depth: the one backed by the larger
+    share of its matches wins with ``refine.match_support`` > 0; at 0 the tie goes to the first
+    (the one with most inliers). A lead in fitness larger than the support's weight still wins."""
+    import horyon.registration.icp as icp
+    from horyon.pipeline import PoseEstimator
+    from horyon.registration.result import RegistrationResult
+
+    first, backed = _pose([0, 0, 1], [0, 0, 0]), _pose([0, 0, 2], [0, 0, 0])
+
+    def fake_register(self, lifted, subset, threshold_m, alternatives=True):
+        n = len(lifted.scores)
+        third, most = np.arange(n) < n // 3, np.arange(n) < (9 * n) // 10
+        alternative = RegistrationResult(backed, most, True, "", int(most.sum()), "sc2")
+        return RegistrationResult(first, third, True, "", int(third.sum()), "sc2", alternatives=(alternative,))
+
+    monkeypatch.setattr(PoseEstimator, "_register", fake_register)
+    frames, masks = _demo_pair()
+
+    def chosen(fitness: dict[int, float], overrides: list[str]) -> np.ndarray:
+        monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle(fitness))
+        config = pipeline_config("xfeat", "box", "oracle", ["refine.free_space=false", *overrides])
+        return PoseEstimator(config)(*frames, "object", anchor_mask=masks[0], query_mask=masks[1]).T_a2q_m
+
+    alike = {1: 0.7, 2: 0.7}
+    assert np.array_equal(chosen(alike, []), backed)  # the default weighs the support
+    assert np.array_equal(chosen(alike, ["refine.match_support=0"]), first)
+    # support shares 1/3 and 9/10: at weight 0.5 the backed pose gains 0.28, less than a 0.3 lead in fitness
+    assert np.array_equal(chosen({1: 1.0, 2: 0.7}, ["refine.match_support=0.5"]), first)
+    assert np.array_equal(chosen({1: 1.0, 2: 0.7}, ["refine.match_support=1"]), backed)
+
+
+@pytest.mark.parametrize("weight", [-0.1, float("inf")])
+def test_a_bad_match_support_weight_is_refused(weight) -> None:
+    with pytest.raises(HoryonInputError, match="refine.match_support"):
+        pipeline_config("horyon", overrides=[f"refine.match_support={weight}"])

@@ -101,6 +101,33 @@ def test_batched_kabsch_matches_single() -> None:
         assert torch.allclose(R[k], Rk, atol=1e-12) and torch.allclose(t[k], tk, atol=1e-12)
 
 
+
+@pytest.mark.parametrize("robust", [True, False])
+def test_batched_refine_matches_each_hypothesis_alone(robust: bool) -> None:
+    """Refining K hypotheses together gives each the fit it gets alone (they stop at different
+    iterations: one converges at once, one has too few inliers), and the inputs stay untouched."""
+    from horyon.registration.kabsch import refine
+
+    rng = np.random.default_rng(7)
+    a = torch.as_tensor(rng.uniform(0, 0.1, size=(400, 3)))
+    R_true = torch.as_tensor(Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix())
+    q = a @ R_true.T + torch.tensor([0.02, 0.0, 0.3], dtype=torch.float64)
+    q[:250] = torch.as_tensor(rng.uniform(0, 0.1, size=(250, 3))) + torch.tensor([0.0, 0.0, 0.3], dtype=torch.float64)
+    q = q + torch.as_tensor(rng.normal(scale=0.001, size=q.shape))
+    starts = [Rotation.from_rotvec([0.3, -0.2, 0.5]), Rotation.from_rotvec([0.35, -0.15, 0.45]), Rotation.from_rotvec([2.0, 1.0, 0.0])]
+    R0 = torch.as_tensor(np.stack([r.as_matrix() for r in starts]))
+    t0 = torch.tensor([[0.02, 0.0, 0.3], [0.025, 0.005, 0.3], [0.5, 0.5, 0.0]], dtype=torch.float64)
+    weights = torch.as_tensor(rng.uniform(0.5, 1.0, size=400))
+    R0_before, t0_before = R0.clone(), t0.clone()
+    R, t = refine(R0, t0, a, q, 0.005, weights, 20, robust=robust)
+    assert torch.equal(R0, R0_before) and torch.equal(t0, t0_before)
+    for k in range(3):
+        Rk, tk = refine(R0[k], t0[k], a, q, 0.005, weights, 20, robust=robust)
+        assert torch.equal(R0[k], R0_before[k])
+        assert torch.allclose(R[k], Rk, atol=1e-12) and torch.allclose(t[k], tk, atol=1e-12)
+    assert rotation_error_deg(R[0].numpy(), R_true.numpy()) < 0.5  # the inliers pull the close starts in
+    assert torch.equal(R[2], R0[2])  # no inliers: left as it was
+
 def test_torch_float32_input_and_determinism() -> None:
     data = make_object_correspondences(500, 0.7, 0.001, np.random.default_rng(5))
     a32 = torch.as_tensor(data.points_a, dtype=torch.float32)

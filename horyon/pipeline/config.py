@@ -15,7 +15,7 @@ key                    meaning
 ``crop.*``             ``size_px`` (None: the stage's native size), ``margin``, ``border``
 ``registration.*``     ``method``, ``inlier_threshold_m``, ``min_inliers``, ``seed``, its options
 ``refine.*``           ``method`` (``icp``, ``none``), which poses are compared (``per_source``,
-                       ``runner_ups``) and how (``free_space``), its options (``voxel_m``, ...)
+                       ``runner_ups``) and how (``free_space``, ``match_support``), its options (``voxel_m``, ...)
 ``min_matches``        fewer lifted matches than this is a failure ("too few matches")
 ``device``             torch device of every network stage
 =====================  ==========================================================================
@@ -131,19 +131,24 @@ class RefineConfig(MethodOptions):
             Without refinement only the union is registered and its best hypothesis kept.
         runner_ups: whose distinct runner-up hypotheses (``registration.hypotheses``, SC² only) are
             refined and compared the same way: "union" (the union registration's), "minority" (also
-            those of each matcher holding less than half of the matches: Horyon-lite's XFeat† matches;
-            a matcher with most of them mostly repeats the union's hypotheses) or "all".
+            those of each matcher holding less than half of the matches: Horyon-lite's XFeat† matches)
+            or "all" (every registration's; with ``match_support`` it scores best, docs/REGISTRATION.md).
         free_space: compare the refined poses by ICP fitness minus their free-space violations:
             the share of each view's object points that the pose puts in front of the other view's
             measured depth by more than the inlier threshold, both directions
             (:mod:`horyon.registration.free_space`). False: fitness alone.
+        match_support: weight of a hypothesis's match support added to that score: the share of
+            the matches it was registered from that are its inliers (before the refinement). The
+            depth cannot tell a box turned onto a like face from the right pose; the matches can,
+            the sparse ones most (30–60 % inliers, the dense ones 2–10 %). 0: the score is geometric.
         options: the method's options dataclass (:class:`~horyon.registration.icp.IcpOptions`).
     """
 
     method: str = "icp"
     per_source: bool = True
-    runner_ups: str = "minority"
+    runner_ups: str = "all"
     free_space: bool = True
+    match_support: float = 0.5
     options: Any = None
 
     @staticmethod
@@ -169,6 +174,9 @@ class PipelineConfig:
             raise HoryonInputError(f"mask: expected one of {[AUTO, *MASK_MODES]}, got {self.mask!r}")
         if self.refine.runner_ups not in RUNNER_UPS:
             raise HoryonInputError(f"refine.runner_ups: expected one of {list(RUNNER_UPS)}, got {self.refine.runner_ups!r}")
+        support = self.refine.match_support
+        if not (isinstance(support, (int, float)) and 0.0 <= support < float("inf")):
+            raise HoryonInputError(f"refine.match_support: expected a weight ≥ 0, got {support!r}")
         if self.crop.border not in CROP_BORDERS:
             raise HoryonInputError(f"crop.border: expected one of {list(CROP_BORDERS)}, got {self.crop.border!r}")
         for key in ("threshold_fraction", "threshold_cap_fraction"):

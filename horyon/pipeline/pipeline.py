@@ -291,6 +291,8 @@ class PoseEstimator:
                         T, accepted, score = icp.T_a2q_m, icp.accepted, icp.fitness
                         if cfg.refine.free_space:
                             score -= _free_space_violations(points, T, anchor, query, threshold_m)
+                        if cfg.refine.match_support:
+                            score += cfg.refine.match_support * float(np.mean(hypothesis.inliers))
                 if best is None or score > best[4]:  # strictly better: the union's best wins ties
                     best = (hypothesis, subset, T, accepted, score)
         if best is None:

@@ -95,34 +95,43 @@ def refine(
     iterations: int = 20,
     robust: bool = True,
 ) -> tuple[torch.Tensor, torch.Tensor]:
-    """Re-fit ``(R, t)`` on its inliers, repeatedly.
+    """Re-fit hypotheses ``(R, t)``, (K, 3, 3) and (K, 3) or one (3, 3) and (3,), on their inliers, repeatedly.
 
-    Each iteration takes the inliers (residual < ``threshold_m``) of the current fit and solves a
-    weighted Kabsch on them: weights ``w_i / (1 + (r_i / threshold)²)`` when ``robust``
-    (iteratively reweighted least squares, Cauchy-like), plain ``w_i`` otherwise. Stops when
-    the inlier set no longer changes, or keeps the current fit if fewer than 3 inliers remain.
+    Each iteration takes the inliers (residual < ``threshold_m``) of a hypothesis's current fit and
+    solves a weighted Kabsch on them: weights ``w_i / (1 + (r_i / threshold)²)`` when ``robust``
+    (iteratively reweighted least squares, Cauchy-like), plain ``w_i`` otherwise. A hypothesis
+    stops when its inlier set no longer changes, and keeps its current fit when fewer than 3
+    inliers remain or the new fit is not finite. All K are refined together, each as if alone.
     """
-    prev = None
-    for _ in range(iterations):
-        r = residuals_m(R, t, points_a, points_q)
+    single = R.dim() == 2
+    R, t = R.reshape(-1, 3, 3).clone(), t.reshape(-1, 3).clone()  # written in place below; the caller's stay
+    active = torch.ones(len(R), dtype=torch.bool, device=R.device)
+    previous = torch.zeros((len(R), points_a.shape[0]), dtype=torch.bool, device=R.device)
+    for step in range(iterations):
+        idx = torch.nonzero(active).squeeze(1)
+        if len(idx) == 0:
+            break
+        r = residuals_m(R[idx], t[idx], points_a, points_q)  # (k, N)
         inl = r < threshold_m
-        if int(inl.sum()) < 3:
-            break
-        if prev is not None and torch.equal(inl, prev):
-            break
-        prev = inl
+        stop = inl.sum(1) < 3
+        if step > 0:
+            stop |= (inl == previous[idx]).all(1)
+        previous[idx] = inl
         w = inl.to(points_a.dtype)
         if robust:
             w = w / (1.0 + (r / threshold_m) ** 2)
         if weights is not None:
             w = w * weights
-        if float(w.sum()) <= 0:
+        stop |= w.sum(1) <= 0
+        fit, w = idx[~stop], w[~stop]
+        active[idx[stop]] = False
+        if len(fit) == 0:
             break
         R_new, t_new = weighted_kabsch(points_a, points_q, w)
-        if not (torch.isfinite(R_new).all() and torch.isfinite(t_new).all()):
-            break
-        R, t = R_new, t_new
-    return R, t
+        finite = torch.isfinite(R_new).flatten(1).all(1) & torch.isfinite(t_new).all(1)
+        R[fit[finite]], t[fit[finite]] = R_new[finite], t_new[finite]
+        active[fit[~finite]] = False
+    return (R[0], t[0]) if single else (R, t)
 
 
 def fit_sets(

@@ -164,6 +164,7 @@ def sc2_register(
     counts = count_inliers(R, t, a32, q32, inlier_threshold_m)
     probes = points_a[:: max(1, n // PROBES)][:PROBES]
     chosen = distinct_best(R, t, counts, probes, inlier_threshold_m, options.hypotheses)
-    fits = [refine(R[i], t[i], points_a, points_q, inlier_threshold_m, weights, options.refine_iterations, robust=True) for i in chosen]
-    return torch.stack([f[0] for f in fits]), torch.stack([f[1] for f in fits]), int(usable.sum())
+    pick = torch.tensor(chosen, dtype=torch.long, device=dev)
+    R, t = refine(R[pick], t[pick], points_a, points_q, inlier_threshold_m, weights, options.refine_iterations, robust=True)
+    return R, t, int(usable.sum())
 
