@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import os
+from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
@@ -25,3 +27,30 @@ def metric_vectors_root() -> Path:
     if not (METRIC_VECTORS / "reference.json").is_file():
         pytest.skip(f"needs {METRIC_VECTORS}")
     return METRIC_VECTORS
+
+
+@dataclass
+class DemoPair:
+    """The first shipped demo pair: its two frames, the object's two masks and the true T_A→Q (metres)."""
+
+    frames: tuple
+    masks: tuple[np.ndarray, np.ndarray]
+    T_a2q_m: np.ndarray
+
+
+@pytest.fixture
+def demo_pair() -> DemoPair:
+    from horyon.cli.demo import DEMO_SPLIT, demo_data_dir
+    from horyon.data.bop import BopDataset
+    from horyon.data.pairs import read_pairs
+
+    root = demo_data_dir()
+    ds = BopDataset(root, split=DEMO_SPLIT, models="models")
+    p = read_pairs(root / "pairs.csv")[0]
+    T = ds.instance(p.scene_q, p.im_q, p.inst_q).T_m2c_mm @ np.linalg.inv(ds.instance(p.scene_a, p.im_a, p.inst_a).T_m2c_mm)
+    T[:3, 3] /= 1000.0
+    return DemoPair(
+        frames=(ds.frame(p.scene_a, p.im_a), ds.frame(p.scene_q, p.im_q)),
+        masks=(ds.mask(p.scene_a, p.im_a, p.inst_a), ds.mask(p.scene_q, p.im_q, p.inst_q)),
+        T_a2q_m=T,
+    )

@@ -59,24 +59,15 @@ def test_bad_arguments_are_refused(kwargs, match) -> None:
         free_space_violations(**args)
 
 
-def test_the_pipeline_prefers_the_pose_the_other_view_does_not_see_through(monkeypatch) -> None:
+def test_the_pipeline_prefers_the_pose_the_other_view_does_not_see_through(monkeypatch, demo_pair) -> None:
     """Two refined hypotheses of the first demo pair: the true pose, and the same pose 5 cm closer to
     the query camera with the higher ICP fitness. Fitness alone keeps the floating one; fitness minus
     the free-space violations keeps the true one."""
     import horyon.registration.icp as icp
-    from horyon.cli.demo import DEMO_SPLIT, demo_data_dir
-    from horyon.data.bop import BopDataset
-    from horyon.data.pairs import read_pairs
     from horyon.pipeline import PoseEstimator
     from horyon.registration.result import RegistrationResult
 
-    root = demo_data_dir()
-    ds = BopDataset(root, split=DEMO_SPLIT, models="models")
-    p = read_pairs(root / "pairs.csv")[0]
-    T_a = ds.instance(p.scene_a, p.im_a, p.inst_a).T_m2c_mm
-    T_q = ds.instance(p.scene_q, p.im_q, p.inst_q).T_m2c_mm
-    true = T_q @ np.linalg.inv(T_a)
-    true[:3, 3] /= 1000.0
+    true = demo_pair.T_a2q_m
     floating = _translation([0, 0, -0.05]) @ true
 
     def fake_register(self, lifted, subset, threshold_m, alternatives=True):
@@ -89,8 +80,7 @@ def test_the_pipeline_prefers_the_pose_the_other_view_does_not_see_through(monke
 
     monkeypatch.setattr(PoseEstimator, "_register", fake_register)
     monkeypatch.setattr(icp, "refine_on_clouds", fake_refine)
-    frames = ds.frame(p.scene_a, p.im_a), ds.frame(p.scene_q, p.im_q)
-    masks = ds.mask(p.scene_a, p.im_a, p.inst_a), ds.mask(p.scene_q, p.im_q, p.inst_q)
+    frames, masks = demo_pair.frames, demo_pair.masks
 
     def estimate(overrides: list[str]):
         estimator = PoseEstimator(pipeline_config("xfeat", "box", "oracle", overrides))

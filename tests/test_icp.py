@@ -30,28 +30,18 @@ def _rotation_deg(T: np.ndarray, T_ref: np.ndarray) -> float:
     return float(np.degrees(Rotation.from_matrix(T[:3, :3] @ T_ref[:3, :3].T).magnitude()))
 
 
-def _demo_pair():
-    """The first shipped demo pair: its two frames and the object's two masks."""
-    from horyon.cli.demo import DEMO_SPLIT, demo_data_dir
-    from horyon.data.bop import BopDataset
-    from horyon.data.pairs import read_pairs
-
-    root = demo_data_dir()
-    ds = BopDataset(root, split=DEMO_SPLIT, models="models")
-    p = read_pairs(root / "pairs.csv")[0]
-    frames = ds.frame(p.scene_a, p.im_a), ds.frame(p.scene_q, p.im_q)
-    return frames, (ds.mask(p.scene_a, p.im_a, p.inst_a), ds.mask(p.scene_q, p.im_q, p.inst_q))
-
-
-def _two_sources():
-    """XFeat† correspondences that list every match twice, as source 0 and as source 1 (two matchers)."""
+def _two_sources(share: float = 1.0):
+    """XFeat† correspondences as two matchers: every match as source 0, and the first ``share`` of
+    them again as source 1."""
     from horyon.correspond.xfeat import XFeatCorrespondences
 
     class TwoSources(XFeatCorrespondences):
         def __call__(self, anchor, query, prompt):
             m = super().__call__(anchor, query, prompt)
-            m.uv_anchor, m.uv_query = np.r_[m.uv_anchor, m.uv_anchor], np.r_[m.uv_query, m.uv_query]
-            m.scores, m.sources = np.r_[m.scores, m.scores], np.repeat([0, 1], len(m.scores))
+            n = len(m.scores)
+            k = int(n * share)
+            m.uv_anchor, m.uv_query = np.r_[m.uv_anchor, m.uv_anchor[:k]], np.r_[m.uv_query, m.uv_query[:k]]
+            m.scores, m.sources = np.r_[m.scores, m.scores[:k]], np.repeat([0, 1], [n, k])
             return m
 
     return TwoSources()
@@ -136,11 +126,11 @@ def test_options_are_checked_and_reachable_from_the_pipeline_config() -> None:
         pipeline_config(overrides=["refine.method=gicp"])
 
 
-def test_the_pipeline_refines_on_the_masked_depth_and_not_without(monkeypatch) -> None:
+def test_the_pipeline_refines_on_the_masked_depth_and_not_without(monkeypatch, demo_pair) -> None:
     import horyon.registration.icp as icp
     from horyon.pipeline import PoseEstimator
 
-    frames, masks = _demo_pair()
+    frames, masks = demo_pair.frames, demo_pair.masks
     calls = []
     refined_pose = _pose([1, 2, 3], [0.1, 0.2, 0.3])
 
@@ -188,7 +178,7 @@ def test_the_pipeline_refines_on_the_masked_depth_and_not_without(monkeypatch) -
     assert calls[-1][0] == int((est.mask_anchor & (frames[0].depth_m > 0)).sum())
 
 
-def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeypatch) -> None:
+def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeypatch, demo_pair) -> None:
     import horyon.registration.icp as icp
     from horyon.pipeline import PoseEstimator
     from horyon.registration.result import RegistrationResult
@@ -203,7 +193,7 @@ def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeyp
 
     monkeypatch.setattr(PoseEstimator, "_register", fake_register)
     monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle(fitness))
-    frames, masks = _demo_pair()
+    frames, masks = demo_pair.frames, demo_pair.masks
 
     def estimate(overrides: list[str]):
         estimator = PoseEstimator(pipeline_config("xfeat", "box", "oracle", overrides), correspondences=_two_sources())
@@ -219,7 +209,7 @@ def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeyp
     assert np.array_equal(unrefined.T_a2q_m, poses["all"]) and not unrefined.refined
 
 
-def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(monkeypatch) -> None:
+def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(monkeypatch, demo_pair) -> None:
     import horyon.registration.icp as icp
     from horyon.pipeline import PoseEstimator
     from horyon.registration.result import RegistrationResult
@@ -236,7 +226,7 @@ def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(
 
     monkeypatch.setattr(PoseEstimator, "_register", fake_register)
     monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle(fitness))
-    frames, masks = _demo_pair()
+    frames, masks = demo_pair.frames, demo_pair.masks
 
     def estimate(overrides: list[str]):
         estimator = PoseEstimator(pipeline_config("xfeat", "box", "oracle", ["refine.match_support=0", *overrides]))
@@ -250,20 +240,11 @@ def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(
 
 
 @pytest.mark.parametrize("rule, asked", [("union", {"all"}), ("minority", {"all", 1}), ("all", {"all", 0, 1})])
-def test_runner_ups_are_asked_of_the_registrations_the_rule_names(monkeypatch, rule, asked) -> None:
+def test_runner_ups_are_asked_of_the_registrations_the_rule_names(monkeypatch, rule, asked, demo_pair) -> None:
     """Source 0 holds most of the matches, source 1 a minority (a quarter of source 0's, repeated)."""
     import horyon.registration.icp as icp
-    from horyon.correspond.xfeat import XFeatCorrespondences
     from horyon.pipeline import PoseEstimator
     from horyon.registration.result import RegistrationResult
-
-    class MajorityAndMinority(XFeatCorrespondences):
-        def __call__(self, anchor, query, prompt):
-            m = super().__call__(anchor, query, prompt)
-            k = len(m.scores) // 4
-            m.uv_anchor, m.uv_query = np.r_[m.uv_anchor, m.uv_anchor[:k]], np.r_[m.uv_query, m.uv_query[:k]]
-            m.scores, m.sources = np.r_[m.scores, m.scores[:k]], np.repeat([0, 1], [len(m.scores), k])
-            return m
 
     calls: dict = {}
 
@@ -274,9 +255,9 @@ def test_runner_ups_are_asked_of_the_registrations_the_rule_names(monkeypatch, r
 
     monkeypatch.setattr(PoseEstimator, "_register", fake_register)
     monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle({0: 0.5}))
-    frames, masks = _demo_pair()
+    frames, masks = demo_pair.frames, demo_pair.masks
     config = pipeline_config("xfeat", "box", "oracle", [f"refine.runner_ups={rule}"])
-    PoseEstimator(config, correspondences=MajorityAndMinority())(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
+    PoseEstimator(config, correspondences=_two_sources(0.25))(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
     assert set(calls) == {"all", 0, 1}
     assert {key for key, alternatives in calls.items() if alternatives} == asked
 
@@ -286,7 +267,7 @@ def test_an_unknown_runner_up_rule_is_refused() -> None:
         pipeline_config("horyon", overrides=["refine.runner_ups=some"])
 
 
-def test_match_support_decides_between_poses_that_fit_the_depth_alike(monkeypatch) -> None:
+def test_match_support_decides_between_poses_that_fit_the_depth_alike(monkeypatch, demo_pair) -> None:
     """Two hypotheses whose refined poses score the same on the depth: the one backed by the larger
     share of its matches wins with ``refine.match_support`` > 0; at 0 the tie goes to the first
     (the one with most inliers). A lead in fitness larger than the support's weight still wins."""
@@ -303,7 +284,7 @@ def test_match_support_decides_between_poses_that_fit_the_depth_alike(monkeypatc
         return RegistrationResult(first, third, True, "", int(third.sum()), "sc2", alternatives=(alternative,))
 
     monkeypatch.setattr(PoseEstimator, "_register", fake_register)
-    frames, masks = _demo_pair()
+    frames, masks = demo_pair.frames, demo_pair.masks
 
     def chosen(fitness: dict[int, float], overrides: list[str]) -> np.ndarray:
         monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle(fitness))

@@ -101,7 +101,6 @@ def test_batched_kabsch_matches_single() -> None:
         assert torch.allclose(R[k], Rk, atol=1e-12) and torch.allclose(t[k], tk, atol=1e-12)
 
 
-
 @pytest.mark.parametrize("robust", [True, False])
 def test_batched_refine_matches_each_hypothesis_alone(robust: bool) -> None:
     """Refining K hypotheses together gives each the fit it gets alone (they stop at different
@@ -127,6 +126,7 @@ def test_batched_refine_matches_each_hypothesis_alone(robust: bool) -> None:
         assert torch.allclose(R[k], Rk, atol=1e-12) and torch.allclose(t[k], tk, atol=1e-12)
     assert rotation_error_deg(R[0].numpy(), R_true.numpy()) < 0.5  # the inliers pull the close starts in
     assert torch.equal(R[2], R0[2])  # no inliers: left as it was
+
 
 def test_torch_float32_input_and_determinism() -> None:
     data = make_object_correspondences(500, 0.7, 0.001, np.random.default_rng(5))
