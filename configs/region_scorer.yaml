@@ -18,6 +18,7 @@ mix:
   misleading: 0.15
   min_visib: 0.1
   kind_weights: [0.6, 0.2, 0.2]
+  rename: 0.5  # half the standard and misleading prompts name a random ImageNet noun instead (docs/MODEL_CARD.md)
 model:
   image_size: 320
   cnn_strides: [8]

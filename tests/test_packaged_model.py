@@ -60,12 +60,13 @@ def test_packaged_localiser_loads_and_is_the_recipe_of_configs_localiser_yaml():
     recipe = load_localiser_config(Path(__file__).parents[1] / "configs" / "localiser.yaml").to_dict()
     for cfg in (shipped, recipe):
         cfg.pop("output_dir")
+        cfg.pop("threads")
     assert recipe == shipped and float(meta["train_wall_s"]) > 0
 
 
 def test_packaged_region_scorer_is_the_recipe_of_configs_region_scorer_yaml():
     """`horyon train-region-scorer --config configs/region_scorer.yaml` reruns the shipped region
-    scorer's recipe (only output_dir may differ); the file is small (≤ 10 MB)."""
+    scorer's recipe (only where it ran may differ: output_dir, threads); the file is small (≤ 10 MB)."""
     import json
     from pathlib import Path
 
@@ -86,4 +87,5 @@ def test_packaged_region_scorer_is_the_recipe_of_configs_region_scorer_yaml():
     recipe = load_region_scorer_config(Path(__file__).parents[1] / "configs" / "region_scorer.yaml").to_dict()
     for cfg in (shipped, recipe):
         cfg.pop("output_dir")
+        cfg.pop("threads")
     assert recipe == shipped and float(meta["train_wall_s"]) > 0

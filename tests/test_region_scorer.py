@@ -189,3 +189,50 @@ def test_sample_mix_is_checked_where_both_recipes_read_it():
             load(None, ["data=[x]", "mix.negative=0.9", "mix.misleading=0.3"])
         with pytest.raises(HoryonInputError, match="kind_weights"):
             load(None, ["data=[x]", "mix.kind_weights=[0, 0, 0]"])
+        with pytest.raises(HoryonInputError, match="rename"):
+            load(None, ["data=[x]", "mix.rename=1.5"])
+
+
+_MUG_AND_BALL = {
+    1: {"name": "mug", "standard": "pink plastic mug", "misleading": "green plastic mug",
+        "no_name": "pink plastic cylindrical object", "generic": "mug"},
+    2: {"name": "ball", "standard": "blue rubber ball", "misleading": "red rubber ball",
+        "no_name": "blue rubber spherical object", "generic": "ball"},
+}
+
+
+class _OneView:
+    """A single training view holding a pink mug (object 1); object 2 is absent."""
+
+    def __init__(self) -> None:
+        from horyon.train.localiser_data import ViewTargets
+
+        self.prompts = _MUG_AND_BALL
+        self.targets = [ViewTargets([1], torch.zeros(0), [1.0])]
+
+    def __len__(self) -> int:
+        return 1
+
+
+def _one_view_samples(mix, n: int = 400):
+    from horyon.train.localiser_data import draw_samples
+
+    return draw_samples(_OneView(), n, mix, np.random.default_rng(0))
+
+
+def test_rename_swaps_only_the_name_of_standard_and_misleading_prompts():
+    from horyon.train.localiser_data import SampleMix, rename_vocabulary
+
+    names = set(rename_vocabulary())
+    assert len(names) == 499 and not names & set(rename_vocabulary(held_out=True))
+    plain = _one_view_samples(SampleMix(rename=0.0))
+    renamed = _one_view_samples(SampleMix(rename=0.5))
+    known = {text for entry in _MUG_AND_BALL.values() for kind, text in entry.items() if kind != "name"}
+    assert {p for _, p, _ in plain} <= known  # rename 0 never swaps
+    swapped = [(p, k) for _, p, k in renamed if p not in known]
+    assert 0.2 < len(swapped) / len(renamed) < 0.5  # half of the standard and misleading prompts
+    for prompt, target in swapped:
+        colour, material, name = prompt.split(" ", 2)
+        assert (colour, material) in {("pink", "plastic"), ("green", "plastic"), ("blue", "rubber"), ("red", "rubber")}
+        assert name in names
+        assert target == (0 if (colour, material) == ("pink", "plastic") else -1)  # the mug is the one present

@@ -143,14 +143,24 @@ MAP_KEYS = ("fusion_map", "skip8", "skip4", "cue16", "cue8", "cue4")  # the Enco
 class SampleMix:
     """How samples are drawn: ``negative`` share with an absent object's prompt, ``misleading`` share
     with a present object's misleading prompt (both empty targets); the rest a present object
-    (visible fraction ≥ ``min_visib``) under a prompt kind drawn with ``kind_weights``."""
+    (visible fraction ≥ ``min_visib``) under a prompt kind drawn with ``kind_weights``.
+
+    ``rename``: the share of standard and misleading prompts (present, absent or misleading
+    samples alike) whose object name is swapped for a random one of :func:`rename_vocabulary`.
+    The synthetic objects have a dozen names and a user's have any; with every name seen in
+    training tied to its shapes, an unknown name ("hole puncher") reads as evidence that the
+    object is not there. Swapped names teach that a name the scorer does not know says nothing,
+    and that the colour and material words still decide."""
 
     negative: float = 0.25
     misleading: float = 0.15
     min_visib: float = 0.1
     kind_weights: tuple[float, float, float] = (0.6, 0.2, 0.2)
+    rename: float = 0.0
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.rename <= 1.0:
+            raise HoryonInputError(f"mix.rename must be a share in [0, 1], got {self.rename}")
         self.kind_weights = tuple(float(w) for w in self.kind_weights)
         if len(self.kind_weights) != 3 or min(self.kind_weights) < 0 or sum(self.kind_weights) <= 0:
             raise HoryonInputError(f"mix.kind_weights: need 3 non-negative weights (standard, no_name, generic), "
@@ -160,10 +170,35 @@ class SampleMix:
                                    f"{self.negative}, {self.misleading}")
 
 
+def rename_vocabulary(held_out: bool = False) -> tuple[str, ...]:
+    """Object names for :attr:`SampleMix.rename`: the distinct first lemmas of the ImageNet labels
+    ("tench", "goldfish", ...), every other one (499 names); ``held_out`` gives the rest, names
+    that training never swaps in, for validating on unknown names."""
+    from horyon.localise.label_evidence import imagenet_label_names
+
+    return tuple(dict.fromkeys(imagenet_label_names()))[int(held_out)::2]
+
+
+def swap_name(prompt: str, name: str, new: str) -> str:
+    """``prompt`` with its last ``name`` replaced by ``new`` (unchanged without ``name``):
+    "pink plastic mug" → "pink plastic goldfish"."""
+    head, found, tail = prompt.rpartition(name)
+    return head + new + tail if found else prompt
+
+
 def draw_samples(views: EncodedViews, n: int, mix: SampleMix, rng: np.random.Generator) -> list[tuple[int, str, int]]:
     """``n`` samples (view index, prompt, target index or −1 for an empty target)."""
     all_ids = np.array(sorted(views.prompts))
     weights = np.asarray(mix.kind_weights, float) / np.sum(mix.kind_weights)
+    names = rename_vocabulary() if mix.rename > 0 else ()
+
+    def prompt(obj: int, kind: str) -> str:
+        entry = views.prompts[obj]
+        text, name = entry[kind], entry.get("name", "")
+        if names and kind in ("standard", "misleading") and name and name in text and rng.random() < mix.rename:
+            return swap_name(text, name, names[int(rng.integers(len(names)))])
+        return text
+
     out = []
     while len(out) < n:
         v = int(rng.integers(len(views)))
@@ -175,13 +210,13 @@ def draw_samples(views: EncodedViews, n: int, mix: SampleMix, rng: np.random.Gen
             if absent.size == 0:
                 continue
             obj = int(absent[rng.integers(absent.size)])
-            out.append((v, views.prompts[obj][PROMPT_KINDS[rng.choice(3, p=weights)]], -1))
+            out.append((v, prompt(obj, PROMPT_KINDS[rng.choice(3, p=weights)]), -1))
         elif r < mix.negative + mix.misleading:
             k = visible[int(rng.integers(len(visible)))]
-            out.append((v, views.prompts[t.obj_ids[k]]["misleading"], -1))
+            out.append((v, prompt(t.obj_ids[k], "misleading"), -1))
         else:
             k = visible[int(rng.integers(len(visible)))]
-            out.append((v, views.prompts[t.obj_ids[k]][PROMPT_KINDS[rng.choice(3, p=weights)]], k))
+            out.append((v, prompt(t.obj_ids[k], PROMPT_KINDS[rng.choice(3, p=weights)]), k))
     return out
 
 
