@@ -18,6 +18,8 @@ import json
 import statistics
 from pathlib import Path
 
+from horyon.io.images import atomic_write_text
+
 PROMPT_TYPES = ("standard", "generic", "no_name", "misleading")
 
 
@@ -197,14 +199,14 @@ def main() -> int:
         ]
     )
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(text)
+    atomic_write_text(args.out, text)
     print(text)
     if args.readme is not None:
         readme = args.readme.read_text()
         if BEGIN in readme and END in readme:
             head, rest = readme.split(BEGIN, 1)
             _, tail = rest.split(END, 1)
-            args.readme.write_text(f"{head}{BEGIN}\n{table}\n{END}{tail}")
+            atomic_write_text(args.readme, f"{head}{BEGIN}\n{table}\n{END}{tail}")
     return 0
 
 
