@@ -60,7 +60,6 @@ def test_packaged_localiser_loads_and_is_the_recipe_of_configs_localiser_yaml():
     recipe = load_localiser_config(Path(__file__).parents[1] / "configs" / "localiser.yaml").to_dict()
     for cfg in (shipped, recipe):
         cfg.pop("output_dir")
-        cfg.pop("threads")
     assert recipe == shipped and float(meta["train_wall_s"]) > 0
 
 

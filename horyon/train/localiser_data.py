@@ -14,6 +14,7 @@ present object's misleading prompt (its wrong colour).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -170,6 +171,7 @@ class SampleMix:
                                    f"{self.negative}, {self.misleading}")
 
 
+@lru_cache(maxsize=2)
 def rename_vocabulary(held_out: bool = False) -> tuple[str, ...]:
     """Object names for :attr:`SampleMix.rename`: the distinct first lemmas of the ImageNet labels
     ("tench", "goldfish", ...), every other one (499 names); ``held_out`` gives the rest, names
