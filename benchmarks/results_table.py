@@ -191,9 +191,9 @@ def main() -> int:
             "",
             pairs_table(args.runs),
             "",
-            "The same localiser on unseen synthetic objects (`data/loc-val`, 402 instances): recall 0.744 with "
-            "standard prompts, 0.002 with misleading ones, no box for 0.781 of absent-object prompts, and recall "
-            "0.672 when the objects' names are nouns its training never saw (`benchmarks/unknown_names.py`; "
+            "The same localiser on unseen synthetic objects (`data/loc-val`, 402 instances): recall 0.774 with "
+            "standard prompts, 0.002 with misleading ones, no box for 0.754 of absent-object prompts, and recall "
+            "0.699 when the objects' names are nouns its training never saw (`benchmarks/unknown_names.py`; "
             "docs/MODEL_CARD.md, \"The localiser\", with the commands; the heat map alone: 0.460, 0.060, 0.759).",
             "",
         ]

@@ -23,3 +23,4 @@ model:
   image_size: 320
   cnn_strides: [8]
   hidden: 128
+  members: 4  # four heads, each on its own batches, averaged at the logits (docs/MODEL_CARD.md)

@@ -39,6 +39,30 @@ def test_descriptors_name_each_region_s_colour():
         region_descriptors(rgb[:10], labels, 2, maps, 64)
 
 
+def test_colour_exposure_reads_the_colours_of_a_dark_image_brightened_and_leaves_the_cnn_columns():
+    from horyon.synth.colors import exposure_gained
+
+    rgb, labels = two_patch_image()
+    rgb[labels == 1] = (150, 150, 150)  # a white patch seen dark: black by its value
+    dark = (rgb * 0.5).astype(np.uint8)
+    lit = exposure_gained(dark, 0.5)
+    assert np.isclose(np.median(lit.max(axis=-1)) / 255.0, 0.5, atol=0.01)
+    assert exposure_gained(np.zeros_like(dark), 0.5).max() == 0  # the gain is capped: black stays black
+    with pytest.raises(ValueError, match="target_value"):
+        exposure_gained(dark, 0.0)
+    maps = {8: torch.randn(40, 8, 8)}
+    raw = region_descriptors(dark, labels, 2, maps, 64)
+    named = region_descriptors(dark, labels, 2, maps, 64, colour_rgb=exposure_gained(dark, 0.9))
+    white, black = COLOUR_NAMES.index("white"), COLOUR_NAMES.index("black")
+    assert raw[0, black] == 1.0 and named[0, white] == 1.0
+    colour_cols = len(COLOUR_NAMES) + 6
+    np.testing.assert_array_equal(raw[:, colour_cols:], named[:, colour_cols:])  # CNN features, area and aspect
+    scorer = RegionScorer(RegionScorerConfig(**TINY, colour_exposure=0.9))
+    np.testing.assert_allclose(scorer.descriptors(dark, labels, 2)[:, :colour_cols], named[:, :colour_cols], atol=1e-6)
+    with pytest.raises(HoryonInputError, match="colour_exposure"):
+        RegionScorerConfig(colour_exposure=1.5)
+
+
 def test_config_checks_and_round_trip():
     cfg = RegionScorerConfig(**TINY)
     assert RegionScorerConfig.from_dict(cfg.to_dict()) == cfg

@@ -71,7 +71,7 @@ class SelfLocaliserConfig:
     relative_threshold: float = 0.5
     proposals: str = "depth"
     scorer: str | None = None
-    min_region_confidence: float = 0.3
+    min_region_confidence: float = 0.25
     cross_view_weight: float = 10.0
     cross_view_embedding_weight: float = 10.0
     cross_view_candidates: int = 4

@@ -10,7 +10,6 @@ import numpy as np
 import torch
 
 
-
 @dataclass
 class DenseMatches:
     """Matches between two feature grids: flat row-major indices and distances d ∈ [0, 1]."""

@@ -39,7 +39,7 @@ from torch import nn
 
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import full_crop
-from horyon.synth.colors import COLOUR_NAMES, pixel_colour_names
+from horyon.synth.colors import COLOUR_NAMES, exposure_gained, pixel_colour_names
 
 CHECKPOINT_FORMAT = "horyon-region-scorer-v1"
 GEOMETRY_DIM = 4
@@ -49,7 +49,10 @@ _CNN_CHANNELS = {4: 24, 8: 40, 16: 112}  # EfficientNet-Lite0's widths at its st
 @dataclass
 class RegionScorerConfig:
     """Architecture of the region scorer. ``image_size``: the padded square the encoder sees (a
-    multiple of 32); ``cnn_strides``: which encoder maps are pooled into the descriptor."""
+    multiple of 32); ``cnn_strides``: which encoder maps are pooled into the descriptor;
+    ``colour_exposure``: when set, the colour columns are read from the image under the one gain
+    that brings its median value to this (:func:`~horyon.synth.colors.exposure_gained`; the CNN
+    sees the image as it is)."""
 
     image_size: int = 320
     cnn_strides: tuple[int, ...] = (8,)
@@ -57,6 +60,7 @@ class RegionScorerConfig:
     max_text_tokens: int = 32
     geometry: bool = False
     members: int = 1
+    colour_exposure: float | None = None
 
     def __post_init__(self) -> None:
         if self.image_size <= 0 or self.image_size % 32:
@@ -64,6 +68,8 @@ class RegionScorerConfig:
         self.cnn_strides = tuple(int(s) for s in self.cnn_strides)
         if self.members < 1:
             raise HoryonInputError(f"RegionScorerConfig.members must be ≥ 1, got {self.members}")
+        if self.colour_exposure is not None and not 0.0 < self.colour_exposure <= 1.0:
+            raise HoryonInputError(f"RegionScorerConfig.colour_exposure must be in (0, 1] or None, got {self.colour_exposure}")
         bad = [s for s in self.cnn_strides if s not in _CNN_CHANNELS]
         if bad:
             raise HoryonInputError(f"RegionScorerConfig.cnn_strides: {bad} not among {sorted(_CNN_CHANNELS)}")
@@ -104,20 +110,25 @@ def geometry_columns(extents_m: np.ndarray) -> np.ndarray:
 
 
 def region_descriptors(
-    rgb: np.ndarray, labels: np.ndarray, n: int, cnn_maps: dict[int, torch.Tensor], image_size: int
+    rgb: np.ndarray, labels: np.ndarray, n: int, cnn_maps: dict[int, torch.Tensor], image_size: int,
+    colour_rgb: np.ndarray | None = None,
 ) -> np.ndarray:
     """(n, D) float32 descriptors (module doc, step 1, without the geometry columns) of the regions
     1…n of ``labels`` (H, W) int.
 
     ``rgb`` (H, W, 3) uint8; ``cnn_maps[s]`` (C, S/s, S/s) encoder features of the whole image
-    seen at ``image_size`` S (:func:`~horyon.geometry.crop.full_crop`), for each pooled stride."""
+    seen at ``image_size`` S (:func:`~horyon.geometry.crop.full_crop`), for each pooled stride;
+    ``colour_rgb`` (H, W, 3) uint8, when given, the image the colour columns (names, RGB mean and
+    spread) are read from instead of ``rgb``."""
     H, W = labels.shape
-    if rgb.shape[:2] != (H, W):
-        raise HoryonInputError(f"region descriptors: image {rgb.shape[:2]} and labels {labels.shape} differ in size")
+    colour_rgb = rgb if colour_rgb is None else colour_rgb
+    if rgb.shape[:2] != (H, W) or colour_rgb.shape[:2] != (H, W):
+        raise HoryonInputError(f"region descriptors: image {rgb.shape[:2]} (colour {colour_rgb.shape[:2]}) and labels "
+                               f"{labels.shape} differ in size")
     lab = labels.reshape(-1).astype(np.int64)
     inside = lab > 0
     lab_in = lab[inside]
-    pixels = rgb.reshape(-1, 3)[inside]
+    pixels = colour_rgb.reshape(-1, 3)[inside]
     names = np.eye(len(COLOUR_NAMES))[pixel_colour_names(pixels)]
     x = pixels.astype(np.float64) / 255.0
     mean = _per_label_mean(lab_in, x, n)
@@ -224,7 +235,9 @@ class RegionScorer(nn.Module):
         """(n, D) descriptors of the regions 1…n of ``labels``. With ``geometry`` in the config,
         ``extents_m`` (n, 4) from :func:`~horyon.localise.depth_proposals.region_extents_m`; None
         (a region not cut from the depth, such as a user's box) gives zero geometry columns."""
-        d = region_descriptors(rgb, labels, n, self.cnn_maps(rgb), self.config.image_size)
+        target = self.config.colour_exposure
+        colour_rgb = None if target is None else exposure_gained(rgb, target)
+        d = region_descriptors(rgb, labels, n, self.cnn_maps(rgb), self.config.image_size, colour_rgb)
         if not self.config.geometry:
             return d
         geo = np.zeros((n, GEOMETRY_DIM), np.float32) if extents_m is None else geometry_columns(extents_m)

@@ -34,6 +34,20 @@ def pixel_hsv(rgb: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return hsv[:, 0] * 360.0 / 256.0, hsv[:, 1] / 255.0, hsv[:, 2] / 255.0
 
 
+def exposure_gained(rgb: np.ndarray, target_value: float, max_gain: float = 4.0) -> np.ndarray:
+    """(H, W, 3) uint8 RGB times the one gain that brings its median HSV value (max of R, G, B) to
+    ``target_value`` ∈ (0, 1], the gain clipped to [1 / ``max_gain``, ``max_gain``], the pixels at 255.
+
+    A colour word depends on the exposure ("white" and "grey", "yellow" and "brown" differ by value
+    alone), and a camera's exposure is set by the whole scene, not by the object."""
+    if not 0.0 < target_value <= 1.0:
+        raise ValueError(f"target_value must be in (0, 1], got {target_value}")
+    rgb = np.asarray(rgb)
+    median = float(np.median(rgb.max(axis=-1))) / 255.0
+    gain = float(np.clip(target_value / max(median, 1e-3), 1.0 / max_gain, max_gain))
+    return np.clip(rgb.astype(np.float32) * gain + 0.5, 0, 255).astype(np.uint8)
+
+
 def pixel_colour_names(rgb: np.ndarray) -> np.ndarray:
     """(N, 3) uint8 or float [0, 1] RGB → (N,) int indices into ``COLOUR_NAMES``."""
     return hsv_colour_names(*pixel_hsv(rgb))
