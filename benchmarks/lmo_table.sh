@@ -27,4 +27,5 @@ for p in standard generic no_name misleading; do loc "$p" --prompt-type "$p"; do
 loc absent --prompts benchmarks/lmo-absent-prompts.json
 loc pairs --pairs "$RUNS/pairs.csv" --limit 150
 loc pairs_half --pairs "$RUNS/pairs.csv" --limit 150 --given-anchor-box
-python benchmarks/results_table.py "$RUNS" --out docs/RESULTS.md --readme README.md
+syn=(); [ -n "${HORYON_SYN_RUNS:-}" ] && syn=(--synthetic "$HORYON_SYN_RUNS")  # benchmarks/loc_val_reports.sh makes them
+python benchmarks/results_table.py "$RUNS" "${syn[@]}" --out docs/RESULTS.md --readme README.md

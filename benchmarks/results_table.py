@@ -1,13 +1,15 @@
 """Build docs/RESULTS.md (and the README table) from `horyon evaluate` OUTDIRs.
 
 Usage:
-    python benchmarks/results_table.py RUNS_DIR [--out docs/RESULTS.md] [--readme README.md]
+    python benchmarks/results_table.py RUNS_DIR [--synthetic SYN_DIR] [--out docs/RESULTS.md] [--readme README.md]
 
 RUNS_DIR holds one OUTDIR per row, named as in ROWS below (`benchmarks/lmo_table.sh` makes them).
 Each row reads OUTDIR/results.json and OUTDIR/per_pair.csv; a missing OUTDIR is listed as not run.
 Seconds per pair are the median wall time of a pair in per_pair.csv (method + scoring).
 The localisation tables read the `horyon bench localise --json` reports RUNS_DIR/localise_*.json
 (the pair table: localise_pairs.json, and localise_pairs_half.json with the anchor box given).
+The sentence on unseen synthetic objects reads SYN_DIR/localise_{standard,misleading,absent,unknown}.json
+(`benchmarks/loc_val_reports.sh SYN_DIR` makes them); a missing report is named as not run.
 """
 
 from __future__ import annotations
@@ -131,11 +133,38 @@ def pairs_table(runs: Path) -> str:
     return "\n".join(lines)
 
 
+SYNTHETIC = (("standard", "recall {} with standard prompts"), ("misleading", "{} with misleading ones"),
+             ("absent", "no box for {} of absent-object prompts"),
+             ("unknown", "recall {} when the objects' names are nouns its training never saw"))
+
+
+def synthetic_sentence(syn: Path | None) -> str:
+    """The localiser on unseen synthetic objects, from the `bench localise` reports in ``syn``."""
+    parts, instances, missing = [], None, []
+    for name, phrase in SYNTHETIC:
+        path = None if syn is None else syn / f"localise_{name}.json"
+        if path is None or not path.is_file():
+            missing.append(name)
+            continue
+        s = json.loads(path.read_text())["summary"]
+        instances = instances or s["instances"]
+        parts.append(phrase.format(f"{s['no_box' if name == 'absent' else 'recall']:.3f}"))
+    where = "`data/loc-val`" + (f", {instances} instances" if instances else "")
+    text = f"The same localiser on unseen synthetic objects ({where}; reports in `{syn}`): " if syn else \
+        "The same localiser on unseen synthetic objects (`data/loc-val`): "
+    text += ", ".join(parts) if parts else "not run"
+    if missing and parts:
+        text += f" ({', '.join(missing)}: not run)"
+    return text + (" (`benchmarks/loc_val_reports.sh`, `benchmarks/unknown_names.py` for the unknown names; "
+                   "docs/MODEL_CARD.md, \"The localiser\").")
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("runs", type=Path)
     ap.add_argument("--out", type=Path, default=Path("docs/RESULTS.md"))
     ap.add_argument("--readme", type=Path, default=None, help="also replace the table between markers in this file")
+    ap.add_argument("--synthetic", type=Path, default=None, help="the `bench localise` reports on data/loc-val")
     args = ap.parse_args()
     table = main_table(args.runs)
     text = "\n".join(
@@ -169,7 +198,8 @@ def main() -> int:
             "Self crop: the offline localiser (docs/MODEL_CARD.md, \"The localiser\") finds the object from the prompt "
             "in both whole images: the region scorer ranks the depth proposals of each view, the pair of regions is "
             "chosen among each view's four best by text and appearance together, and both views are found or not "
-            "found together.",
+            "found together (the pair's confidence against its own threshold, 0.15: docs/MODEL_CARD.md, \"One "
+            "threshold per decision\").",
             "",
             ablation_table(args.runs, "self"),
             "",
@@ -191,10 +221,7 @@ def main() -> int:
             "",
             pairs_table(args.runs),
             "",
-            "The same localiser on unseen synthetic objects (`data/loc-val`, 402 instances): recall 0.774 with "
-            "standard prompts, 0.002 with misleading ones, no box for 0.754 of absent-object prompts, and recall "
-            "0.699 when the objects' names are nouns its training never saw (`benchmarks/unknown_names.py`; "
-            "docs/MODEL_CARD.md, \"The localiser\", with the commands; the heat map alone: 0.460, 0.060, 0.759).",
+            synthetic_sentence(args.synthetic),
             "",
         ]
     )

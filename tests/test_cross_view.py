@@ -111,9 +111,16 @@ def test_both_views_are_found_together_or_not_at_all(two_views):
         assert (a.box_xywh is None) == (q.box_xywh is None), prompt
     a, q = loc.localise_pair(fa, fq, "blue metal can", ViewHint(), ViewHint())
     assert box_iou_xywh(a.box_xywh, boxes_a[1]) >= 0.5 and box_iou_xywh(q.box_xywh, boxes_q[1]) >= 0.5
-    strict = SelfLocaliser(min_region_confidence=0.999)
-    a, q = strict.localise_pair(fa, fq, "blue metal can", ViewHint(), ViewHint())
-    assert a.box_xywh is None and q.box_xywh is None and "two views together" in a.reason
+    for strict in (SelfLocaliser(pair_min_confidence=0.999), SelfLocaliser(min_region_confidence=0.999, pair_min_confidence=None)):
+        a, q = strict.localise_pair(fa, fq, "blue metal can", ViewHint(), ViewHint())
+        assert a.box_xywh is None and q.box_xywh is None and "two views together" in a.reason
+    # the pair decision has its own threshold: a single view at 0.999 is not found, the pair at 0.15 is
+    single_strict = SelfLocaliser(min_region_confidence=0.999)
+    assert single_strict(fa, "blue metal can", ViewHint()).box_xywh is None
+    a, q = single_strict.localise_pair(fa, fq, "blue metal can", ViewHint(), ViewHint())
+    assert box_iou_xywh(a.box_xywh, boxes_a[1]) >= 0.5 and box_iou_xywh(q.box_xywh, boxes_q[1]) >= 0.5
+    with pytest.raises(Exception, match="pair_min_confidence"):
+        SelfLocaliser(pair_min_confidence=1.5)
     each = SelfLocaliser(min_region_confidence=0.999, pair_decision="view")
     assert "two views together" not in each.localise_pair(fa, fq, "blue metal can", ViewHint(), ViewHint())[0].reason
     scored = loc.scored_regions(fa, "metal can")

@@ -303,3 +303,47 @@ def test_match_support_decides_between_poses_that_fit_the_depth_alike(monkeypatc
 def test_a_bad_match_support_weight_is_refused(weight) -> None:
     with pytest.raises(HoryonInputError, match="refine.match_support"):
         pipeline_config("horyon", overrides=[f"refine.match_support={weight}"])
+
+
+def test_a_hypothesis_starting_where_one_was_refined_reuses_its_refinement(monkeypatch, demo_pair) -> None:
+    """Three hypotheses: two start 0.1 mm apart, one 2° away. ICP runs once per distinct start
+    with ``refine.reuse_within`` (a fraction of the inlier threshold); the reused one still adds its
+    own match support, so among the two alike starts the better-supported one is chosen. At the
+    default 0 every hypothesis is refined."""
+    import horyon.registration.icp as icp
+    from horyon.pipeline import PoseEstimator
+    from horyon.registration.result import RegistrationResult
+
+    start, nearby, elsewhere = _pose([0, 0, 1], [0, 0, 0]), _pose([0, 0, 1], [0.0001, 0, 0]), _pose([0, 0, 3], [0, 0, 0])
+
+    def fake_register(self, lifted, subset, threshold_m, alternatives=True):
+        n = len(lifted.scores)
+        third, most = np.arange(n) < n // 3, np.arange(n) < (9 * n) // 10
+        others = (RegistrationResult(nearby, most, True, "", int(most.sum()), "sc2"),
+                  RegistrationResult(elsewhere, third, True, "", int(third.sum()), "sc2"))
+        return RegistrationResult(start, third, True, "", int(third.sum()), "sc2", alternatives=others)
+
+    starts: list[np.ndarray] = []
+    scored = _refine_scored_by_angle({1: 0.7, 3: 0.7})
+
+    def counting_refine(clouds, T_a2q_m, max_distance_m):
+        starts.append(np.asarray(T_a2q_m))
+        return scored(clouds, T_a2q_m, max_distance_m)
+
+    monkeypatch.setattr(PoseEstimator, "_register", fake_register)
+    monkeypatch.setattr(icp, "refine_on_clouds", counting_refine)
+    frames, masks = demo_pair.frames, demo_pair.masks
+
+    def estimate(overrides: list[str]):
+        config = pipeline_config("xfeat", "box", "oracle", ["refine.free_space=false", *overrides])
+        return PoseEstimator(config)(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
+
+    reused = estimate(["refine.reuse_within=0.1"])
+    assert len(starts) == 2 and np.array_equal(starts[0], start) and np.array_equal(starts[1], elsewhere)
+    # the nearby start took the first one's refined pose (here: the start itself) and its own support
+    assert np.array_equal(reused.T_a2q_m, start) and reused.n_inliers == (9 * reused.n_matches) // 10
+    starts.clear()
+    every = estimate([])  # the default refines every hypothesis
+    assert len(starts) == 3 and np.array_equal(every.T_a2q_m, nearby)
+    with pytest.raises(HoryonInputError, match="refine.reuse_within"):
+        pipeline_config("horyon", overrides=["refine.reuse_within=2"])

@@ -61,8 +61,13 @@ class SelfLocaliserConfig:
         cross_view_candidates: the choice considers each view's this many most probable regions
             (their crops are what the classifier sees).
         pair_decision: with both views to localise, ``"pair"``: both views are found when the chosen
-            pair's confidence sqrt(p_a · p_q) reaches ``min_region_confidence``, else neither;
+            pair's confidence sqrt(p_a · p_q) reaches ``pair_min_confidence``, else neither;
             ``"view"``: each view by its own best region's probability.
+        pair_min_confidence: the threshold of that pair decision (None: ``min_region_confidence``).
+            Chosen by the same rule as ``min_region_confidence``, applied to the pair decision
+            itself: the lowest threshold that leaves no box for ≥ 75 % of absent-object pairs on
+            synthetic validation and on lmo-s2 (docs/MODEL_CARD.md, "One threshold per decision").
+            With one view's box given the query keeps ``min_region_confidence``.
         labels: the ImageNet classifier's evidence for each proposal (``labels.weight=0``: off).
     """
 
@@ -76,6 +81,7 @@ class SelfLocaliserConfig:
     cross_view_embedding_weight: float = 10.0
     cross_view_candidates: int = 4
     pair_decision: str = "pair"
+    pair_min_confidence: float | None = 0.15
     labels: LabelEvidenceOptions = field(default_factory=LabelEvidenceOptions)
 
 

@@ -157,6 +157,8 @@ class SelfLocaliser:
         for name in ("min_confidence", "relative_threshold", "min_region_confidence"):
             if not 0.0 < float(getattr(cfg, name)) < 1.0:
                 raise HoryonInputError(f"{name} must be in (0, 1), got {getattr(cfg, name)}")
+        if cfg.pair_min_confidence is not None and not 0.0 < float(cfg.pair_min_confidence) < 1.0:
+            raise HoryonInputError(f"pair_min_confidence must be in (0, 1) or None, got {cfg.pair_min_confidence}")
         for name in ("cross_view_weight", "cross_view_embedding_weight"):
             if float(getattr(cfg, name)) < 0:
                 raise HoryonInputError(f"{name} must be ≥ 0, got {getattr(cfg, name)}")
@@ -187,6 +189,7 @@ class SelfLocaliser:
                                        "or use localiser.proposals=none")
             self.scorer = load_region_scorer(source, device)
         self.min_region_confidence = float(cfg.min_region_confidence)
+        self.pair_min_confidence = self.min_region_confidence if cfg.pair_min_confidence is None else float(cfg.pair_min_confidence)
         self.labels = None  # the proposal crops' classifier pass, for label evidence and cross-view features
         if self.scorer is not None and (cfg.labels.weight > 0 or cfg.cross_view_embedding_weight > 0):
             from horyon.localise.label_evidence import LabelEvidence
@@ -254,14 +257,16 @@ class SelfLocaliser:
 
     def _region_answer(
         self, frame: RGBDFrame, prompt: str, props: Any, probs: np.ndarray, choice: int | None = None,
-        pair_confidence: float | None = None,
+        pair_confidence: float | None = None, pair_threshold: float | None = None,
     ) -> Localisation:
         """The chosen (default: the most probable) proposal's box, or "not found" when no proposal
-        reaches ``min_region_confidence`` (or, given, when the pair's confidence does not)."""
+        reaches ``min_region_confidence`` (or, given, when the pair's confidence does not reach
+        ``pair_threshold``, by default the same)."""
         confidence = float(probs[:-1].max())
         decisive = confidence if pair_confidence is None else pair_confidence
-        if decisive < self.min_region_confidence:
-            threshold = f"{decisive:.2f} < {self.min_region_confidence:.2f}"
+        bar = self.min_region_confidence if pair_confidence is None or pair_threshold is None else pair_threshold
+        if decisive < bar:
+            threshold = f"{decisive:.2f} < {bar:.2f}"
             reason = (f"not found (best of {len(props)} depth proposals {threshold}; not here {float(probs[-1]):.2f})"
                       if pair_confidence is None else
                       f"not found in the two views together (pair confidence {threshold}; this view's best of "
@@ -404,5 +409,6 @@ class SelfLocaliser:
         a, b = joint_choice(p_a[:-1][ca], p_q[:-1][cq], similarity, 1.0)
         i, j = int(ca[a]), int(cq[b])
         both = pair_confidence(p_a, p_q, i, j) if cfg.pair_decision == "pair" else None
-        return (self._region_answer(anchor, prompt, props_a, p_a, i, both),
-                self._region_answer(query, prompt, props_q, p_q, j, both))
+        bar = self.pair_min_confidence
+        return (self._region_answer(anchor, prompt, props_a, p_a, i, both, bar),
+                self._region_answer(query, prompt, props_q, p_q, j, both, bar))

@@ -141,6 +141,12 @@ class RefineConfig(MethodOptions):
             the matches it was registered from that are its inliers (before the refinement). The
             depth cannot tell a box turned onto a like face from the right pose; the matches can,
             the sparse ones most (30–60 % inliers, the dense ones 2–10 %). 0: the score is geometric.
+        reuse_within: a hypothesis whose starting pose moves the anchor's object points by less
+            than this fraction of the inlier threshold (mean distance) from one already refined
+            takes that one's refined pose and depth score, and adds its own match support. 0 (the
+            default): every hypothesis is refined. At 0.1 a third of Horyon-lite's refinements are
+            saved (refine stage 0.14 → 0.11 s per pair) for −0.16 ± 0.12 AR on lmo-s2 and
+            −0.04 ± 0.07 on synthetic validation (docs/REGISTRATION.md, "Reusing a refinement").
         options: the method's options dataclass (:class:`~horyon.registration.icp.IcpOptions`).
     """
 
@@ -149,6 +155,7 @@ class RefineConfig(MethodOptions):
     runner_ups: str = "all"
     free_space: bool = True
     match_support: float = 0.5
+    reuse_within: float = 0.0
     options: Any = None
 
     @staticmethod
@@ -177,6 +184,9 @@ class PipelineConfig:
         support = self.refine.match_support
         if not (isinstance(support, (int, float)) and 0.0 <= support < float("inf")):
             raise HoryonInputError(f"refine.match_support: expected a weight ≥ 0, got {support!r}")
+        reuse = self.refine.reuse_within
+        if not (isinstance(reuse, (int, float)) and 0.0 <= reuse <= 1.0):
+            raise HoryonInputError(f"refine.reuse_within: expected a fraction of the inlier threshold in [0, 1], got {reuse!r}")
         if self.crop.border not in CROP_BORDERS:
             raise HoryonInputError(f"crop.border: expected one of {list(CROP_BORDERS)}, got {self.crop.border!r}")
         for key in ("threshold_fraction", "threshold_cap_fraction"):

@@ -275,6 +275,7 @@ class PoseEstimator:
                 if cfg.min_matches <= int(subset.sum()) < n:
                     subsets.append(subset)
         union, best = None, None  # best: (registration hypothesis, its subset, refined pose, accepted, score)
+        reuse = _RefinedStarts(points[0] if clouds is not None else None, cfg.refine.reuse_within * threshold_m)
         for subset in subsets:
             with _timed(timings, "register"):  # runner-up hypotheses only where they are refined (below)
                 candidate = self._register(lifted, subset, threshold_m, alternatives=self._runner_ups(clouds, subset, n))
@@ -287,10 +288,14 @@ class PoseEstimator:
                 T, accepted, score = np.asarray(hypothesis.transform, dtype=np.float64), False, 0.0
                 if clouds is not None:
                     with _timed(timings, "refine"):
-                        icp = refine_on_clouds(clouds, T, threshold_m)
-                        T, accepted, score = icp.T_a2q_m, icp.accepted, icp.fitness
-                        if cfg.refine.free_space:
-                            score -= _free_space_violations(points, T, anchor, query, threshold_m)
+                        known = reuse.find(T)
+                        if known is None:
+                            icp = refine_on_clouds(clouds, T, threshold_m)
+                            known = icp.T_a2q_m, icp.accepted, icp.fitness
+                            if cfg.refine.free_space:
+                                known = (*known[:2], known[2] - _free_space_violations(points, icp.T_a2q_m, anchor, query, threshold_m))
+                            reuse.add(T, known)
+                        T, accepted, score = known
                         if cfg.refine.match_support:
                             score += cfg.refine.match_support * float(np.mean(hypothesis.inliers))
                 if best is None or score > best[4]:  # strictly better: the union's best wins ties
@@ -312,6 +317,34 @@ class PoseEstimator:
             **matches,
             **common,
         )
+
+
+class _RefinedStarts:
+    """The refinements already run, by starting pose: a start that moves ``probes`` (anchor
+    object points, metres) by less than ``within_m`` on average from a known one reuses its result."""
+
+    PROBES = 64
+
+    def __init__(self, points_m: np.ndarray | None, within_m: float) -> None:
+        self.probes = None if points_m is None else points_m[:: max(1, len(points_m) // self.PROBES)][: self.PROBES]
+        self.within_m = within_m
+        self.starts: list[np.ndarray] = []
+        self.results: list[tuple[np.ndarray, bool, float]] = []
+
+    def _moved(self, T: np.ndarray) -> np.ndarray:
+        return self.probes @ T[:3, :3].T + T[:3, 3]
+
+    def find(self, T: np.ndarray) -> tuple[np.ndarray, bool, float] | None:
+        if self.probes is None or not self.within_m > 0 or not self.starts or len(self.probes) == 0:
+            return None
+        shift = np.linalg.norm(np.stack(self.starts) - self._moved(T), axis=-1).mean(1)
+        i = int(np.argmin(shift))
+        return self.results[i] if shift[i] < self.within_m else None
+
+    def add(self, T: np.ndarray, result: tuple[np.ndarray, bool, float]) -> None:
+        if self.probes is not None:
+            self.starts.append(self._moved(T))
+            self.results.append(result)
 
 
 def _free_space_violations(
