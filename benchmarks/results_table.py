@@ -133,6 +133,18 @@ def pairs_table(runs: Path) -> str:
     return "\n".join(lines)
 
 
+def pair_threshold_phrase(runs: Path) -> str:
+    """The pair decision's threshold as the self-crop run recorded it (its config.json), or '' when not run."""
+    path = runs / _run_name("self", "standard") / "config.json"
+    if not path.is_file():
+        return ""
+    options = json.loads(path.read_text())["method_config"]["localiser"]["options"]
+    if options.get("pair_min_confidence") is None:
+        return f" (the pair's confidence against the single-view threshold, {options['min_region_confidence']:g})"
+    return (f" (the pair's confidence against its own threshold, {options['pair_min_confidence']:g}: "
+            "docs/MODEL_CARD.md, \"One threshold per decision\")")
+
+
 SYNTHETIC = (("standard", "recall {} with standard prompts"), ("misleading", "{} with misleading ones"),
              ("absent", "no box for {} of absent-object prompts"),
              ("unknown", "recall {} when the objects' names are nouns its training never saw"))
@@ -198,8 +210,7 @@ def main() -> int:
             "Self crop: the offline localiser (docs/MODEL_CARD.md, \"The localiser\") finds the object from the prompt "
             "in both whole images: the region scorer ranks the depth proposals of each view, the pair of regions is "
             "chosen among each view's four best by text and appearance together, and both views are found or not "
-            "found together (the pair's confidence against its own threshold, 0.15: docs/MODEL_CARD.md, \"One "
-            "threshold per decision\").",
+            f"found together{pair_threshold_phrase(args.runs)}.",
             "",
             ablation_table(args.runs, "self"),
             "",

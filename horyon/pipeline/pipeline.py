@@ -291,9 +291,10 @@ class PoseEstimator:
                         known = reuse.find(T)
                         if known is None:
                             icp = refine_on_clouds(clouds, T, threshold_m)
-                            known = icp.T_a2q_m, icp.accepted, icp.fitness
+                            depth_score = icp.fitness
                             if cfg.refine.free_space:
-                                known = (*known[:2], known[2] - _free_space_violations(points, icp.T_a2q_m, anchor, query, threshold_m))
+                                depth_score -= _free_space_violations(points, icp.T_a2q_m, anchor, query, threshold_m)
+                            known = (icp.T_a2q_m, icp.accepted, depth_score)
                             reuse.add(T, known)
                         T, accepted, score = known
                         if cfg.refine.match_support:
@@ -323,10 +324,10 @@ class _RefinedStarts:
     """The refinements already run, by starting pose: a start that moves ``probes`` (anchor
     object points, metres) by less than ``within_m`` on average from a known one reuses its result."""
 
-    PROBES = 64
-
     def __init__(self, points_m: np.ndarray | None, within_m: float) -> None:
-        self.probes = None if points_m is None else points_m[:: max(1, len(points_m) // self.PROBES)][: self.PROBES]
+        from horyon.registration.kabsch import probe_points
+
+        self.probes = None if points_m is None else probe_points(points_m)
         self.within_m = within_m
         self.starts: list[np.ndarray] = []
         self.results: list[tuple[np.ndarray, bool, float]] = []

@@ -68,6 +68,16 @@ def count_inliers(R: torch.Tensor, t: torch.Tensor, points_a: torch.Tensor, poin
     return torch.cat(counts) if counts else torch.zeros(0, dtype=torch.long, device=points_a.device)
 
 
+#: Anchor points (evenly strided) whose mean displacement tells two hypotheses apart.
+PROBES = 64
+
+
+def probe_points(points, count: int = PROBES):
+    """At most ``count`` of (N, 3) points (numpy or torch), evenly strided: the points whose mean
+    displacement under two poses tells the poses apart (:func:`distinct_best`)."""
+    return points[:: max(1, len(points) // count)][:count]
+
+
 def distinct_best(
     R: torch.Tensor, t: torch.Tensor, counts: torch.Tensor, probes: torch.Tensor, min_shift_m: float, k: int
 ) -> list[int]:

@@ -33,11 +33,7 @@ import torch
 
 from horyon.errors import HoryonInputError
 from horyon.registration.consistency import batched_length_compatibility, leading_eigenvector, length_compatibility, select_seeds
-from horyon.registration.kabsch import count_inliers, distinct_best, fit_sets, refine
-
-
-#: Anchor points (evenly strided) whose mean displacement tells two hypotheses apart.
-PROBES = 64
+from horyon.registration.kabsch import count_inliers, distinct_best, fit_sets, probe_points, refine
 
 
 @dataclass
@@ -162,8 +158,7 @@ def sc2_register(
         return torch.full((1, 3, 3), float("nan"), dtype=points_a.dtype, device=dev), torch.zeros((1, 3), dtype=points_a.dtype, device=dev), 0
     R, t = R[usable], t[usable]
     counts = count_inliers(R, t, a32, q32, inlier_threshold_m)
-    probes = points_a[:: max(1, n // PROBES)][:PROBES]
-    chosen = distinct_best(R, t, counts, probes, inlier_threshold_m, options.hypotheses)
+    chosen = distinct_best(R, t, counts, probe_points(points_a), inlier_threshold_m, options.hypotheses)
     pick = torch.tensor(chosen, dtype=torch.long, device=dev)
     R, t = refine(R[pick], t[pick], points_a, points_q, inlier_threshold_m, weights, options.refine_iterations, robust=True)
     return R, t, int(usable.sum())
