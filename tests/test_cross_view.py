@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from horyon.localise.cross_view import appearance, appearance_similarity, joint_choice, reference_choice
+from horyon.localise.cross_view import appearance, appearance_similarity, joint_choice, ranked_pairs, reference_choice
 
 
 def test_appearance_keeps_only_the_leading_appearance_columns():
@@ -20,6 +20,18 @@ def test_joint_choice_prefers_the_pair_that_looks_alike():
     sim = np.array([[0.0, 0.1], [0.2, 1.0]])  # A's region 1 looks like Q's region 1
     assert joint_choice(p_a, p_q, sim, 0.0) == (0, 1)
     assert joint_choice(p_a, p_q, sim, 10.0) == (1, 1)
+
+
+def test_ranked_pairs_orders_every_pair_by_the_pair_score():
+    p_a, p_q = np.array([0.5, 0.3, 0.2]), np.array([0.6, 0.4])
+    sim = np.array([[0.0, 0.3], [0.1, 0.0], [0.0, 0.0]])
+    score = np.log(p_a)[:, None] + np.log(p_q)[None, :] + 2.0 * sim
+    ranked = ranked_pairs(p_a, p_q, sim, 2.0, 6)
+    assert len(ranked) == 6 and len(set(ranked)) == 6
+    assert [score[i, j] for i, j in ranked] == sorted(score.reshape(-1), reverse=True)
+    assert ranked[0] == joint_choice(p_a, p_q, sim, 2.0) and ranked_pairs(p_a, p_q, sim, 2.0, 2) == ranked[:2]
+    assert len(ranked_pairs(p_a, p_q, sim, 2.0, 50)) == 6  # no more pairs than there are
+    assert ranked_pairs(np.array([0.5, 0.5]), np.array([1.0]), np.zeros((2, 1)), 1.0, 2) == [(0, 0), (1, 0)]  # ties: row order
 
 
 def test_reference_choice_weighs_text_against_appearance():
@@ -154,3 +166,31 @@ def test_a_given_anchor_box_vouches_for_the_query(two_views):
     assert found.box_xywh == chosen.box_xywh
     alone = SelfLocaliser(min_region_confidence=t, pair_decision="view")
     assert alone.localise_pair(fa, fq, "metal can", anchor_box, ViewHint())[1].box_xywh is None
+
+
+def test_pair_candidates_start_with_the_chosen_pair_and_add_found_runner_ups(two_views):
+    """``pair_candidates``: the pipeline's candidate region pairs for its depth check (``pose_checked_pairs``)."""
+    from horyon.core.contracts import ViewHint
+    from horyon.localise.self_localise import SelfLocaliser
+    from horyon.weights import default_region_scorer_path
+
+    if default_region_scorer_path() is None:
+        pytest.skip("no packaged region scorer in this install")
+    (fa, _), (fq, _) = two_views
+    loc = SelfLocaliser(pair_min_confidence=1e-6)  # every pair is found: the runner-ups are all kept
+    chosen = loc.localise_pair(fa, fq, "metal can", ViewHint(), ViewHint())
+    candidates = loc.pair_candidates(fa, fq, "metal can", ViewHint(), ViewHint(), 3)
+    assert candidates[0] == chosen and 1 < len(candidates) <= 3
+    boxes = [(a.box_xywh, q.box_xywh) for a, q in candidates]
+    assert all(a is not None and q is not None for a, q in boxes) and len(set(boxes)) == len(boxes)
+    assert len(loc.pair_candidates(fa, fq, "metal can", ViewHint(), ViewHint())) == 1  # the default: the chosen pair
+    assert len(SelfLocaliser(pair_min_confidence=1e-6, pose_checked_pairs=3).pair_candidates(
+        fa, fq, "metal can", ViewHint(), ViewHint())) == len(candidates)
+    # a pair the rule does not find is not a candidate; when the chosen one is not found it comes back alone
+    strict = SelfLocaliser(pair_min_confidence=0.999).pair_candidates(fa, fq, "metal can", ViewHint(), ViewHint(), 3)
+    assert len(strict) == 1 and strict[0][0].box_xywh is None
+    given = loc.pair_candidates(fa, fq, "metal can", ViewHint(box_xywh=chosen[0].box_xywh), ViewHint(), 3)
+    assert len(given) == 1  # the half-known case has one answer
+    for bad in (0, 1.5):
+        with pytest.raises(Exception, match="pose_checked_pairs"):
+            SelfLocaliser(pose_checked_pairs=bad)

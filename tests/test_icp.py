@@ -347,3 +347,17 @@ def test_a_hypothesis_starting_where_one_was_refined_reuses_its_refinement(monke
     assert len(starts) == 3 and np.array_equal(every.T_a2q_m, nearby)
     with pytest.raises(HoryonInputError, match="refine.reuse_within"):
         pipeline_config("horyon", overrides=["refine.reuse_within=2"])
+
+
+def test_mutual_fitness_tells_a_part_matched_to_the_whole_from_the_whole() -> None:
+    from horyon.registration.icp import mutual_fitness, object_clouds
+
+    whole = _object_points()
+    T = _pose([0, 0, 10], [0.01, 0.0, 0.0])
+    whole_q = whole @ T[:3, :3].T + T[:3, 3]
+    part = whole[whole[:, 0] < -0.02]  # the fifth of the patch with the lowest x
+    forward, backward = mutual_fitness(object_clouds(part, whole_q), T, 0.003)
+    assert forward > 0.95 and backward < 0.35  # every part point has a partner; most of the whole has none
+    both = mutual_fitness(object_clouds(whole, whole_q), T, 0.003)
+    assert min(both) > 0.95
+    assert mutual_fitness(object_clouds(whole, whole_q), np.eye(4), 0.003)[0] < 0.5  # a wrong pose fits neither way

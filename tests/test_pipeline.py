@@ -211,3 +211,52 @@ def test_stage_crop_size_becomes_the_default_crop_size():
         assert PoseEstimator(pipeline_config("native-test", mask="none", overrides=["crop.size_px=64"])).crop_size_px == 64
     finally:
         CORRESPONDENCES.pop("native-test")
+
+
+def test_the_pose_stage_keeps_the_candidate_region_pair_its_depth_check_scores_highest(monkeypatch):
+    """A localiser offering several region pairs (``pair_candidates``): each gets a pose, the best
+    scoring successful one is returned; a first pair that is not found fails before any pose."""
+    from horyon.core.contracts import Localisation, PoseEstimate
+
+    boxes = [(0.0, 0.0, 10.0, 10.0), (20.0, 0.0, 10.0, 10.0), (40.0, 0.0, 10.0, 10.0)]
+
+    class Offers:
+        name = "offers"
+
+        def __init__(self, found=True):
+            self.found = found
+
+        def pair_candidates(self, anchor, query, prompt, hint_a, hint_q):
+            first = (Localisation(boxes[0]), Localisation(boxes[0])) if self.found else (Localisation(None, 0.1, "not here"),) * 2
+            return [first] + [(Localisation(b), Localisation(b)) for b in boxes[1:]]
+
+        def __call__(self, frame, prompt, hint):
+            raise AssertionError("the pipeline asks for the pair")
+
+    outcome = {0: (True, 0.2), 1: (True, 0.7), 2: (True, 0.5)}
+    seen = []
+
+    def fake_pose(self, anchor, query, prompt, hint_a, hint_q, loc_a, loc_q, localiser, mask_mode, timings, compare):
+        assert compare  # poses of different region pairs: scored to be compared
+        k = boxes.index(loc_a.box_xywh)
+        seen.append(k)
+        ok, score = outcome[k]
+        T = np.eye(4)
+        T[0, 3] = k
+        est = PoseEstimate(T, True, boxes=(loc_a.box_xywh, loc_q.box_xywh)) if ok else PoseEstimate.failure(f"pair {k} failed")
+        return est, (score if ok else -np.inf)
+
+    monkeypatch.setattr(PoseEstimator, "_pose", fake_pose)
+    pipe = make_pipeline(MarkerMatches(), crop="oracle", mask="none")
+    fa, fq = marker_frame(MARKERS_A), marker_frame(MARKERS_Q)
+    pipe._localisers["oracle"] = Offers()
+    est = pipe.estimate(fa, fq, "dots", ViewHint(), ViewHint())
+    assert seen == [0, 1, 2] and est.success and est.T_a2q_m[0, 3] == 1 and est.boxes[0] == boxes[1]
+    outcome[1] = (False, 0.0)  # a failed pose never wins over a successful one
+    assert pipe.estimate(fa, fq, "dots", ViewHint(), ViewHint()).T_a2q_m[0, 3] == 2
+    outcome.update({0: (False, 0.0), 2: (False, 0.0)})  # all fail: the first pair's failure is reported
+    assert pipe.estimate(fa, fq, "dots", ViewHint(), ViewHint()).reason == "pair 0 failed"
+    seen.clear()
+    pipe._localisers["oracle"] = Offers(found=False)
+    est = pipe.estimate(fa, fq, "dots", ViewHint(), ViewHint())
+    assert not est.success and "not here" in est.reason and seen == []

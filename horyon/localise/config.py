@@ -68,6 +68,11 @@ class SelfLocaliserConfig:
             itself: the lowest threshold that leaves no box for ≥ 75 % of absent-object pairs on
             synthetic validation and on lmo-s2 (docs/MODEL_CARD.md, "One threshold per decision").
             With one view's box given the query keeps ``min_region_confidence``.
+        pose_checked_pairs: with both views to localise and the pair decision, the pipeline
+            estimates the pose from up to this many region pairs (the chosen one and the next best
+            by the same pair score that the pair rule also finds) and keeps the pose whose depth
+            check scores highest (:meth:`horyon.pipeline.pipeline.PoseEstimator.estimate`); 1 = the
+            chosen pair alone. Each pair checked costs one pose stage.
         labels: the ImageNet classifier's evidence for each proposal (``labels.weight=0``: off).
     """
 
@@ -82,6 +87,7 @@ class SelfLocaliserConfig:
     cross_view_candidates: int = 4
     pair_decision: str = "pair"
     pair_min_confidence: float | None = 0.15
+    pose_checked_pairs: int = 1
     labels: LabelEvidenceOptions = field(default_factory=LabelEvidenceOptions)
 
 

@@ -17,6 +17,9 @@ With neither box given, the two views are "found" or "not found" together
 (:func:`pair_confidence`): the object is in both views by the task's premise, so a confident view
 vouches for a doubtful one, and a pair with one view missing gives no pose anyway. A box the
 user gives counts as a view found with probability 1.
+
+:func:`ranked_pairs` lists the next best pairs by the same score, for a caller that can check
+them another way (the pipeline's ``pose_checked_pairs``: a pose from each, judged by the depth).
 """
 
 from __future__ import annotations
@@ -63,11 +66,17 @@ def _log(p: np.ndarray) -> np.ndarray:
     return np.log(np.maximum(np.asarray(p, np.float64), 1e-12))
 
 
+def ranked_pairs(p_a: np.ndarray, p_q: np.ndarray, similarity: np.ndarray, weight: float, k: int) -> list[tuple[int, int]]:
+    """The ``k`` pairs (i, j) with the highest pair score of the module doc, best first (ties in
+    row-major order); ``p_*`` exclude "not here"."""
+    score = _log(p_a)[:, None] + _log(p_q)[None, :] + weight * np.asarray(similarity, np.float64)
+    order = np.argsort(-score.reshape(-1), kind="stable")[: max(int(k), 1)]
+    return [(int(i), int(j)) for i, j in zip(*np.unravel_index(order, score.shape))]
+
+
 def joint_choice(p_a: np.ndarray, p_q: np.ndarray, similarity: np.ndarray, weight: float) -> tuple[int, int]:
     """(i, j) maximising the pair score of the module doc; ``p_*`` exclude "not here"."""
-    score = _log(p_a)[:, None] + _log(p_q)[None, :] + weight * similarity
-    i, j = np.unravel_index(int(np.argmax(score)), score.shape)
-    return int(i), int(j)
+    return ranked_pairs(p_a, p_q, similarity, weight, 1)[0]
 
 
 def reference_choice(p: np.ndarray, similarity_to_reference: np.ndarray, weight: float) -> int:

@@ -162,6 +162,8 @@ class SelfLocaliser:
         for name in ("cross_view_weight", "cross_view_embedding_weight"):
             if float(getattr(cfg, name)) < 0:
                 raise HoryonInputError(f"{name} must be ≥ 0, got {getattr(cfg, name)}")
+        if not isinstance(cfg.pose_checked_pairs, int) or cfg.pose_checked_pairs < 1:
+            raise HoryonInputError(f"pose_checked_pairs must be an integer ≥ 1, got {cfg.pose_checked_pairs!r}")
         if int(cfg.cross_view_candidates) < 1:
             raise HoryonInputError(f"cross_view_candidates must be ≥ 1, got {cfg.cross_view_candidates}")
         if cfg.pair_decision not in PAIR_DECISIONS:
@@ -380,35 +382,50 @@ class SelfLocaliser:
         appearance as reference and, with ``pair_decision="pair"``, found by the same pair rule with
         the given box at probability 1 (sqrt(p) ≥ the threshold). Without region scoring, or
         without proposals in a view, each view is localised alone."""
-        from horyon.localise.cross_view import joint_choice, pair_confidence, reference_choice
+        return self.pair_candidates(anchor, query, prompt, anchor_hint, query_hint, 1)[0]
 
+    def pair_candidates(
+        self, anchor: RGBDFrame, query: RGBDFrame, prompt: str, anchor_hint: ViewHint, query_hint: ViewHint,
+        k: int | None = None,
+    ) -> list[tuple[Localisation, Localisation]]:
+        """:meth:`localise_pair`'s answer first, then, where both views' regions are chosen
+        together, the next best region pairs by the same pair score whose two views the pair rule
+        also finds: at most ``k`` (None: ``pose_checked_pairs``) in all. The pose stage can judge
+        them by their depth (``pose_checked_pairs``)."""
+        from horyon.localise.cross_view import pair_confidence, ranked_pairs, reference_choice
+
+        k = int(self.config.pose_checked_pairs if k is None else k)
         frames, hints = (anchor, query), (anchor_hint, query_hint)
         cfg = self.config
         similar = cfg.cross_view_weight > 0 or (self.labels is not None and cfg.cross_view_embedding_weight > 0)
         if self.scorer is None or not similar or all(h.box_xywh is not None for h in hints):
-            return self(anchor, prompt, anchor_hint), self(query, prompt, query_hint)
+            return [(self(anchor, prompt, anchor_hint), self(query, prompt, query_hint))]
         scored = [self.scored_regions(f, prompt) for f in frames]
         given = [h.box_xywh is not None for h in hints]
         if any(given) and scored[1 - given.index(True)] is not None:
-            k = given.index(True)
-            u = 1 - k
+            known = given.index(True)
+            u = 1 - known
             props, _, probs = scored[u]
             cand = self._candidates(probs)
-            similarity = self._similarity(self._reference(frames[k], hints[k].box_xywh, scored[k]),
+            similarity = self._similarity(self._reference(frames[known], hints[known].box_xywh, scored[known]),
                                           self._features(frames[u], scored[u], cand))
             j = int(cand[reference_choice(probs[:-1][cand], similarity[0], 1.0)])
-            out = [self._alone(frames[k], prompt, hints[k], scored[k])] * 2
+            out = [self._alone(frames[known], prompt, hints[known], scored[known])] * 2
             given_box = pair_confidence(np.ones(1), probs, 0, j) if cfg.pair_decision == "pair" else None  # the user's box: p = 1
             out[u] = self._region_answer(frames[u], prompt, props, probs, j, given_box)
-            return out[0], out[1]
+            return [(out[0], out[1])]
         if any(given) or scored[0] is None or scored[1] is None:  # each view alone, from what is computed
-            return tuple(self._alone(f, prompt, h, sc) for f, h, sc in zip(frames, hints, scored))
+            return [tuple(self._alone(f, prompt, h, sc) for f, h, sc in zip(frames, hints, scored))]
         (props_a, _, p_a), (props_q, _, p_q) = scored
         ca, cq = self._candidates(p_a), self._candidates(p_q)
         similarity = self._similarity(self._features(anchor, scored[0], ca), self._features(query, scored[1], cq))
-        a, b = joint_choice(p_a[:-1][ca], p_q[:-1][cq], similarity, 1.0)
-        i, j = int(ca[a]), int(cq[b])
-        both = pair_confidence(p_a, p_q, i, j) if cfg.pair_decision == "pair" else None
         bar = self.pair_min_confidence
-        return (self._region_answer(anchor, prompt, props_a, p_a, i, both, bar),
-                self._region_answer(query, prompt, props_q, p_q, j, both, bar))
+        out = []
+        for a, b in ranked_pairs(p_a[:-1][ca], p_q[:-1][cq], similarity, 1.0, k if cfg.pair_decision == "pair" else 1):
+            i, j = int(ca[a]), int(cq[b])
+            both = pair_confidence(p_a, p_q, i, j) if cfg.pair_decision == "pair" else None
+            views = (self._region_answer(anchor, prompt, props_a, p_a, i, both, bar),
+                     self._region_answer(query, prompt, props_q, p_q, j, both, bar))
+            if not out or all(v.box_xywh is not None for v in views):
+                out.append(views)
+        return out

@@ -208,17 +208,45 @@ class PoseEstimator:
 
         with _timed(timings, "localise"):
             localiser = self.localiser(crop_mode)
-            pair = getattr(localiser, "localise_pair", None)
-            if pair is not None:  # a localiser that chooses both views' regions together
-                loc_a, loc_q = pair(anchor, query, prompt, hint_a, hint_q)
-            else:
-                loc_a = self._localise(localiser, anchor, prompt, hint_a, "anchor")
-                loc_q = self._localise(localiser, query, prompt, hint_q, "query")
+            candidates = self._localise_pair(localiser, anchor, query, prompt, hint_a, hint_q)
+        loc_a, loc_q = candidates[0]
         for loc, role in ((loc_a, "anchor"), (loc_q, "query")):
             if loc.box_xywh is None:
                 return PoseEstimate.failure(f"{role}: {loc.reason or 'the object was not found'}", timings_s=timings)
-        boxes = (loc_a.box_xywh, loc_q.box_xywh)
+        best, best_score = None, -np.inf
+        compare = len(candidates) > 1  # the depth check tells the region pairs apart
+        for loc_a, loc_q in candidates:
+            estimate, score = self._pose(anchor, query, prompt, hint_a, hint_q, loc_a, loc_q, localiser, mask_mode, timings, compare)
+            if best is None or (estimate.success and (not best.success or score > best_score)):
+                best, best_score = estimate, score
+        return best
 
+    def _localise_pair(
+        self, localiser: Localiser, anchor: RGBDFrame, query: RGBDFrame, prompt: str, hint_a: ViewHint, hint_q: ViewHint,
+    ) -> list[tuple[Localisation, Localisation]]:
+        """The views' localisations, best first: several region pairs when the localiser offers
+        them (``pair_candidates``), else its one answer."""
+        candidates = getattr(localiser, "pair_candidates", None)
+        if candidates is not None:
+            return candidates(anchor, query, prompt, hint_a, hint_q)
+        pair = getattr(localiser, "localise_pair", None)
+        if pair is not None:  # a localiser that chooses both views' regions together
+            return [pair(anchor, query, prompt, hint_a, hint_q)]
+        return [(self._localise(localiser, anchor, prompt, hint_a, "anchor"),
+                 self._localise(localiser, query, prompt, hint_q, "query"))]
+
+    def _pose(
+        self, anchor: RGBDFrame, query: RGBDFrame, prompt: str, hint_a: ViewHint, hint_q: ViewHint,
+        loc_a: Localisation, loc_q: Localisation, localiser: Localiser, mask_mode: str, timings: dict[str, float],
+        compare: bool = False,
+    ) -> tuple[PoseEstimate, float]:
+        """The pose from two found boxes, and its depth check's score (ICP fitness less free-space
+        violations plus match support; 0 without the refinement, −inf on failure). With ``compare``
+        (poses from different region pairs) the fitness counted is the lower of its two directions
+        (:func:`~horyon.registration.icp.mutual_fitness`), so that a part of the object matched to
+        the whole of it does not pass for a fit."""
+        cfg = self.config
+        boxes = (loc_a.box_xywh, loc_q.box_xywh)
         with _timed(timings, "crop"):
             view_a = self._crop(anchor, loc_a.box_xywh, hint_a, localiser, mask_mode)
             view_q = self._crop(query, loc_q.box_xywh, hint_q, localiser, mask_mode)
@@ -231,7 +259,7 @@ class PoseEstimator:
             pred_q = None if cm.mask_query is None else crop_mask_to_full(view_q.crop, cm.mask_query, query.depth_m.shape)
             common = dict(boxes=boxes, mask_anchor=pred_a, mask_query=pred_q, timings_s=timings)
             if mask_mode == "predicted" and (pred_a is None or pred_q is None or not pred_a.any() or not pred_q.any()):
-                return PoseEstimate.failure("the method predicted no object mask", **common)
+                return PoseEstimate.failure("the method predicted no object mask", **common), -np.inf
             filters = {"oracle": (hint_a.mask, hint_q.mask), "predicted": (pred_a, pred_q)}.get(mask_mode, (None, None))
             pix_a = crop_uv_to_full_pixels(view_a.crop, cm.uv_anchor)
             pix_q = crop_uv_to_full_pixels(view_q.crop, cm.uv_query)
@@ -247,7 +275,7 @@ class PoseEstimator:
                 reason = f"no valid depth at the matches: {n_in_mask} matches inside the masks, {n} with depth in both views"
             else:
                 reason = f"too few matches: {n} (need {cfg.min_matches}; {len(cm.scores)} before the mask filter)"
-            return PoseEstimate.failure(reason, inliers=np.zeros(n, dtype=bool), **matches, **common)
+            return PoseEstimate.failure(reason, inliers=np.zeros(n, dtype=bool), **matches, **common), -np.inf
 
         reg_cfg = cfg.registration
         threshold_m = reg_cfg.inlier_threshold_m
@@ -258,7 +286,7 @@ class PoseEstimator:
             if reg_cfg.threshold_cap_fraction is not None:
                 threshold_m = min(threshold_m, reg_cfg.threshold_cap_fraction * extent_m)
             if not threshold_m > 0:
-                return PoseEstimate.failure("the matches have no 3D extent (all at one point)", **matches, **common)
+                return PoseEstimate.failure("the matches have no 3D extent (all at one point)", **matches, **common), -np.inf
         # the object's pixels: the masks that filtered the matches, else the masks the method predicted
         surface = filters if filters[0] is not None and filters[1] is not None else (pred_a, pred_q)
         clouds = None
@@ -302,9 +330,15 @@ class PoseEstimator:
                 if best is None or score > best[4]:  # strictly better: the union's best wins ties
                     best = (hypothesis, subset, T, accepted, score)
         if best is None:
-            reg, T_a2q_m, refined, inliers = union, np.eye(4), False, np.asarray(union.inliers, dtype=bool)
+            reg, T_a2q_m, refined, inliers, score = union, np.eye(4), False, np.asarray(union.inliers, dtype=bool), -np.inf
         else:
-            reg, subset, T_a2q_m, refined, _ = best
+            reg, subset, T_a2q_m, refined, score = best
+            if compare and clouds is not None:
+                from horyon.registration.icp import mutual_fitness
+
+                with _timed(timings, "refine"):
+                    forward, backward = mutual_fitness(clouds, T_a2q_m, threshold_m)
+                score -= max(0.0, forward - backward)
             inliers = np.zeros(n, dtype=bool)
             inliers[slice(None) if subset is None else subset] = np.asarray(reg.inliers, dtype=bool)
         return PoseEstimate(
@@ -317,7 +351,7 @@ class PoseEstimator:
             inlier_threshold_m=float(threshold_m),
             **matches,
             **common,
-        )
+        ), score
 
 
 class _RefinedStarts:

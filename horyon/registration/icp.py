@@ -150,3 +150,18 @@ def refine_icp(
         max_distance_m: largest correspondence distance ``d`` of the first stage, metres.
     """
     return refine_on_clouds(object_clouds(points_a_m, points_q_m, options), T_a2q_m, max_distance_m)
+
+
+def mutual_fitness(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float) -> tuple[float, float]:
+    """(anchor → query, query → anchor) fitness of a pose: the share of each view's object points
+    with a point of the other view within ``max_distance_m`` once both are in one frame.
+
+    ICP's own fitness is the first alone. Comparing crops of different regions needs both: a part
+    of the object in one view fits inside the whole object in the other in one direction only."""
+    import open3d as o3d
+
+    T = np.asarray(T_a2q_m, dtype=np.float64)
+    reg = o3d.pipelines.registration
+    forward = reg.evaluate_registration(clouds.anchor, clouds.query, max_distance_m, T).fitness
+    backward = reg.evaluate_registration(clouds.query, clouds.anchor, max_distance_m, np.linalg.inv(T)).fitness
+    return float(forward), float(backward)
