@@ -428,4 +428,6 @@ class SelfLocaliser:
                      self._region_answer(query, prompt, props_q, p_q, j, both, bar))
             if not out or all(v.box_xywh is not None for v in views):
                 out.append(views)
+            if out[0][0].box_xywh is None:  # the chosen pair decides "not found" for all
+                break
         return out

@@ -195,7 +195,11 @@ class PoseEstimator:
         anchor_hint: ViewHint | None = None,
         query_hint: ViewHint | None = None,
     ) -> PoseEstimate:
-        """T_A→Q (metres) from already checked hints (the :class:`PoseMethod` form the evaluation calls)."""
+        """T_A→Q (metres) from already checked hints (the :class:`PoseMethod` form the evaluation calls).
+
+        A localiser that offers several region pairs (``pair_candidates``, the self localiser's
+        ``pose_checked_pairs`` > 1) gets a pose from each; the successful one with the highest
+        depth-check score (:meth:`_pose`) is returned. The first pair decides "not found"."""
         cfg = self.config
         hint_a, hint_q = anchor_hint or ViewHint(), query_hint or ViewHint()
         crop_mode = auto_crop(hint_a, hint_q) if cfg.localiser.method == AUTO else cfg.localiser.method
