@@ -247,9 +247,12 @@ def test_the_pose_stage_keeps_the_candidate_region_pair_its_depth_check_scores_h
         return est, (score if ok else -np.inf)
 
     monkeypatch.setattr(PoseEstimator, "_pose", fake_pose)
-    pipe = make_pipeline(MarkerMatches(), crop="oracle", mask="none")
+
+    def make(localiser):
+        return PoseEstimator(pipeline_config("sift", "oracle", "none"), localiser=localiser, correspondences=MarkerMatches())
+
+    pipe = make(Offers())
     fa, fq = marker_frame(MARKERS_A), marker_frame(MARKERS_Q)
-    pipe._localisers["oracle"] = Offers()
     est = pipe.estimate(fa, fq, "dots", ViewHint(), ViewHint())
     assert seen == [0, 1, 2] and est.success and est.T_a2q_m[0, 3] == 1 and est.boxes[0] == boxes[1]
     outcome[1] = (False, 0.0)  # a failed pose never wins over a successful one
@@ -257,6 +260,5 @@ def test_the_pose_stage_keeps_the_candidate_region_pair_its_depth_check_scores_h
     outcome.update({0: (False, 0.0), 2: (False, 0.0)})  # all fail: the first pair's failure is reported
     assert pipe.estimate(fa, fq, "dots", ViewHint(), ViewHint()).reason == "pair 0 failed"
     seen.clear()
-    pipe._localisers["oracle"] = Offers(found=False)
-    est = pipe.estimate(fa, fq, "dots", ViewHint(), ViewHint())
+    est = make(Offers(found=False)).estimate(fa, fq, "dots", ViewHint(), ViewHint())
     assert not est.success and "not here" in est.reason and seen == []
