@@ -85,9 +85,91 @@ def test_the_reported_fitness_is_the_refined_poses_at_the_largest_distance(stage
     q = a @ T_true[:3, :3].T + T_true[:3, 3] + rng.normal(0, 0.002, a.shape)
     clouds = object_clouds(a, q[a[:, 0] < 0.02], IcpOptions(stages=stages))  # the query sees 70 % of the patch
     res = refine_on_clouds(clouds, T_true @ _pose([1, 0, 0], [0.004, 0, 0]), 0.006)
-    again = o3d.pipelines.registration.evaluate_registration(clouds.anchor, clouds.query, 0.006, res.T_a2q_m)
+    again = o3d.pipelines.registration.evaluate_registration(_o3d(clouds.anchor_m), _o3d(clouds.query_m), 0.006, res.T_a2q_m)
     assert res.accepted and 0.3 < res.fitness < 1.0
     assert res.fitness == pytest.approx(again.fitness, abs=1e-9)
+    assert res.rmse_m == pytest.approx(again.inlier_rmse, rel=1e-9)
+
+
+def _o3d(points_m: np.ndarray, normals: np.ndarray | None = None):
+    import open3d as o3d
+
+    cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points_m))
+    if normals is not None:
+        cloud.normals = o3d.utility.Vector3dVector(normals)
+    return cloud
+
+
+def _noisy_partial_pair(seed: int = 1):
+    """Clouds of a patch seen with 2 mm noise, the query seeing 70 % of it, and a start 1° / 4 mm off."""
+    from horyon.registration.icp import object_clouds
+
+    a = _object_points()
+    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
+    rng = np.random.default_rng(seed)
+    q = a @ T_true[:3, :3].T + T_true[:3, 3] + rng.normal(0, 0.002, a.shape)
+    return object_clouds(a, q[a[:, 0] < 0.02]), T_true @ _pose([1, -0.5, 0.5], [0.004, -0.002, 0])
+
+
+def test_the_icp_is_open3ds_point_to_plane_icp() -> None:
+    """Same pairs, same step, same stopping rule: the pose agrees with Open3D's to rounding."""
+    import open3d as o3d
+
+    from horyon.registration.icp import point_to_plane_icp
+
+    clouds, T_start = _noisy_partial_pair()
+    reg = o3d.pipelines.registration
+    for iterations in (1, 5, 30):
+        ours, _, fit = point_to_plane_icp(clouds, T_start, 0.006, iterations)
+        theirs = reg.registration_icp(
+            _o3d(clouds.anchor_m), _o3d(clouds.query_m, clouds.query_normals), 0.006, T_start,
+            reg.TransformationEstimationPointToPlane(), reg.ICPConvergenceCriteria(max_iteration=iterations),
+        )
+        assert np.abs(ours - theirs.transformation).max() < 1e-9
+        assert fit.fitness == pytest.approx(theirs.fitness, abs=1e-12)
+        assert fit.rmse_m == pytest.approx(theirs.inlier_rmse, rel=1e-9)
+
+
+def test_a_refinement_repeats_bit_for_bit() -> None:
+    from horyon.registration.icp import mutual_fitness, refine_on_clouds
+
+    clouds, T_start = _noisy_partial_pair()
+    runs = [refine_on_clouds(clouds, T_start, 0.006) for _ in range(3)]
+    fresh = refine_on_clouds(_noisy_partial_pair()[0], T_start, 0.006)  # clouds and trees rebuilt
+    for res in (*runs[1:], fresh):
+        assert np.array_equal(res.T_a2q_m, runs[0].T_a2q_m) and res.fitness == runs[0].fitness
+    assert mutual_fitness(clouds, runs[0].T_a2q_m, 0.006) == mutual_fitness(clouds, runs[0].T_a2q_m, 0.006)
+
+
+def test_fit_within_pairs_each_point_with_its_nearest_within_the_distance() -> None:
+    from horyon.registration.icp import _kd_tree, fit_within
+
+    rng = np.random.default_rng(3)
+    target, source = rng.uniform(0, 0.1, (300, 3)), rng.uniform(0, 0.1, (200, 3))
+    d2 = ((source[:, None] - target[None]) ** 2).sum(-1)
+    nearest, best = d2.argmin(1), np.sqrt(d2.min(1))
+    fit = fit_within(_kd_tree(target), source, 0.008)
+    within = np.flatnonzero(best < 0.008)
+    assert np.array_equal(fit.source, within) and np.array_equal(fit.target, nearest[within])
+    assert fit.fitness == len(within) / 200 and fit.rmse_m == pytest.approx(np.sqrt(np.mean(best[within] ** 2)))
+    none = fit_within(_kd_tree(target), source + 1.0, 0.008)
+    assert none.fitness == 0.0 and none.rmse_m == 0.0 and len(none.source) == 0
+
+
+def test_one_point_to_plane_step_undoes_a_small_motion_of_a_curved_surface() -> None:
+    from horyon.registration.icp import point_to_plane_step
+
+    target = _object_points(2000)
+    rng = np.random.default_rng(4)
+    normals = rng.normal(size=target.shape)
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)  # any planes through the targets: exact pairs solve it
+    motion = _pose([0.05, -0.03, 0.02], [1e-4, -2e-4, 5e-5])
+    source = target @ motion[:3, :3].T + motion[:3, 3]
+    step = point_to_plane_step(source, target, normals)
+    assert np.abs(step @ motion - np.eye(4)).max() < 1e-6  # linearised: second order in the 0.05° angles
+    assert np.array_equal(point_to_plane_step(source[:5], target[:5], normals[:5]), np.eye(4))  # too few constraints
+    flat = np.tile([0.0, 0.0, 1.0], (50, 1))  # one plane: rotation about its normal and sliding are free
+    assert np.array_equal(point_to_plane_step(source[:50], target[:50], flat), np.eye(4))
 
 
 def test_icp_keeps_the_start_when_it_cannot_help() -> None:
@@ -361,3 +443,21 @@ def test_mutual_fitness_tells_a_part_matched_to_the_whole_from_the_whole() -> No
     both = mutual_fitness(object_clouds(whole, whole_q), T, 0.003)
     assert min(both) > 0.95
     assert mutual_fitness(object_clouds(whole, whole_q), np.eye(4), 0.003)[0] < 0.5  # a wrong pose fits neither way
+
+
+def test_the_default_pipeline_repeats_bit_for_bit_with_predicted_masks(demo_pair) -> None:
+    """Fresh estimators, the same pair: the same refined pose to the last bit. With Open3D's ICP
+    the poses differed by up to 1e-15, which flipped near-tie choices in evaluation re-runs."""
+    from horyon.pipeline import PoseEstimator
+
+    frames, masks = demo_pair.frames, demo_pair.masks
+    boxes = []
+    for mask in masks:
+        rows, cols = np.nonzero(mask)
+        boxes.append((int(cols.min()), int(rows.min()), int(cols.max() - cols.min() + 1), int(rows.max() - rows.min() + 1)))
+    estimates = [
+        PoseEstimator(pipeline_config("horyon", "box", "predicted"))(*frames, "object", anchor_box=boxes[0], query_box=boxes[1])
+        for _ in range(2)
+    ]
+    assert estimates[0].success and estimates[0].refined
+    assert np.array_equal(estimates[0].T_a2q_m, estimates[1].T_a2q_m)

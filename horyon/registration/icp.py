@@ -1,4 +1,4 @@
-"""Refinement of a registered pose on the object's own surface: point-to-plane ICP (Open3D).
+"""Refinement of a registered pose on the object's own surface: point-to-plane ICP.
 
 The matches fix the pose to within a few millimetres and degrees; the object's masked depth in both
 views holds thousands more points. Steps:
@@ -17,8 +17,12 @@ views holds thousands more points. Steps:
 Only the overlap of the two views pulls: surfaces seen in one view have no partner within ``d`` and
 are ignored. The pipeline also uses the fitness to choose between poses registered from different
 matchers (``refine.per_source``); :func:`object_clouds` builds the clouds once for all of them.
-Cost: a KD-tree per stage, ≈ 0.04–0.07 s for two object clouds of a few thousand points on one
-CPU thread.
+Open3D downsamples the clouds and estimates the normals; the ICP itself (:func:`point_to_plane_icp`)
+is Open3D's algorithm written out, so that a run repeats bit for bit. Cost: one KD-tree of the
+query cloud per pair (scipy), then per iteration one nearest-neighbour query of the anchor points
+(≈ 1.2 ms for a few thousand, one thread: nearly all of the time) and a 6×6 solve. On lmo-s2 a
+refinement takes ≈ 13 ms (8 iterations on average), twice what Open3D's ICP took on two threads;
+the pipeline refines about 8 poses per pair (docs/REGISTRATION.md).
 """
 
 from __future__ import annotations
@@ -72,21 +76,40 @@ class IcpResult:
     reason: str = ""
 
 
-def _cloud(points_m: np.ndarray, voxel_m: float):
+def _downsampled(points_m: np.ndarray, voxel_m: float):
     import open3d as o3d
 
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.asarray(points_m, dtype=np.float64).reshape(-1, 3)))
     return cloud.voxel_down_sample(voxel_m)
 
 
+def _kd_tree(points_m: np.ndarray):
+    from scipy.spatial import cKDTree
+
+    # sliding-midpoint splits and 32-point leaves: a third faster to query than scipy's defaults here
+    return cKDTree(points_m, leafsize=32, balanced_tree=False, compact_nodes=False)
+
+
 @dataclass
 class ObjectClouds:
     """The two object clouds ICP works on (steps 1–2), built once per pair by :func:`object_clouds`
-    and shared by every pose refined on them."""
+    and shared by every pose refined on them. Points in metres, each view's own camera frame."""
 
-    anchor: object  # open3d.geometry.PointCloud, anchor camera frame, metres
-    query: object  # the same, query camera frame, with normals
+    anchor_m: np.ndarray  # (N, 3)
+    query_m: np.ndarray  # (M, 3)
+    query_normals: np.ndarray  # (M, 3) unit normals (any sign); (0, 3) when the query has too few points
     options: IcpOptions
+
+    def __post_init__(self) -> None:
+        self._trees: dict[str, object] = {}
+
+    def tree(self, view: str):
+        """The KD-tree (scipy ``cKDTree``) of ``"anchor"`` or ``"query"`` points, built on first use."""
+        if view not in ("anchor", "query"):
+            raise HoryonInputError(f"ObjectClouds.tree: view must be 'anchor' or 'query', got {view!r}")
+        if view not in self._trees:
+            self._trees[view] = _kd_tree(self.anchor_m if view == "anchor" else self.query_m)
+        return self._trees[view]
 
 
 def object_clouds(points_a_m: np.ndarray, points_q_m: np.ndarray, options: IcpOptions | None = None) -> ObjectClouds:
@@ -94,44 +117,128 @@ def object_clouds(points_a_m: np.ndarray, points_q_m: np.ndarray, options: IcpOp
     import open3d as o3d
 
     opts = options or IcpOptions()
-    a, q = _cloud(points_a_m, opts.voxel_m), _cloud(points_q_m, opts.voxel_m)
+    a, q = _downsampled(points_a_m, opts.voxel_m), _downsampled(points_q_m, opts.voxel_m)
+    normals = np.zeros((0, 3))
     if len(q.points) >= opts.min_points:
         q.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(int(opts.normals_knn)))
-    return ObjectClouds(a, q, opts)
+        normals = np.asarray(q.normals, dtype=np.float64)
+    return ObjectClouds(np.asarray(a.points, dtype=np.float64), np.asarray(q.points, dtype=np.float64), normals, opts)
+
+
+@dataclass
+class Fit:
+    """How a moved source cloud lies on a target cloud: ``fitness`` (share of source points with a
+    target point within the distance), ``rmse_m`` over those pairs (0.0 when there are none), and
+    the pairs themselves (source rows ``source``, their nearest target rows ``target``)."""
+
+    fitness: float
+    rmse_m: float
+    source: np.ndarray
+    target: np.ndarray
+
+
+def fit_within(tree, source_m: np.ndarray, max_distance_m: float) -> Fit:
+    """Each source point (N, 3, metres, already in the target's frame) paired with its nearest
+    point of ``tree`` when that lies within ``max_distance_m``. The same measure as Open3D's
+    ``evaluate_registration``."""
+    dist, nearest = tree.query(source_m, k=1, distance_upper_bound=max_distance_m)
+    paired = np.flatnonzero(np.isfinite(dist))
+    if len(paired) == 0:
+        return Fit(0.0, 0.0, paired, paired)
+    rmse = float(np.sqrt(np.mean(dist[paired] ** 2)))
+    return Fit(len(paired) / len(source_m), rmse, paired, nearest[paired])
+
+
+def _rotation_zyx(angles_rad: np.ndarray) -> np.ndarray:
+    """R = Rz(γ) Ry(β) Rx(α) of ``angles_rad`` = (α, β, γ)."""
+    (ca, cb, cg), (sa, sb, sg) = np.cos(angles_rad), np.sin(angles_rad)
+    return np.array([
+        [cg * cb, cg * sb * sa - sg * ca, cg * sb * ca + sg * sa],
+        [sg * cb, sg * sb * sa + cg * ca, sg * sb * ca - cg * sa],
+        [-sb, cb * sa, cb * ca],
+    ])
+
+
+def point_to_plane_step(source_m: np.ndarray, target_m: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """The 4×4 rigid update that moves paired source points (K, 3) towards the planes of their
+    targets (K, 3, unit ``normals``), linearised in the rotation: the least-squares solution of
+    ``[s × n, n] · [α, β, γ, t] = −(s − t) · n``, applied as R = Rz(γ) Ry(β) Rx(α) (Open3D's
+    ``TransformVector6dToMatrix4d``). Fewer than 6 independent constraints: the identity."""
+    J = np.empty((len(source_m), 6))
+    J[:, :3] = np.cross(source_m, normals)
+    J[:, 3:] = normals
+    r = np.einsum("ij,ij->i", source_m - target_m, normals)
+    JTJ, JTr = J.T @ J, J.T @ r
+    update = np.eye(4)
+    eigenvalues = np.linalg.eigvalsh(JTJ) if len(J) >= 6 else np.zeros(6)
+    if not eigenvalues[0] > 1e-12 * eigenvalues[-1]:
+        return update
+    x = np.linalg.solve(JTJ, -JTr)
+    update[:3, :3] = _rotation_zyx(x[:3])
+    update[:3, 3] = x[3:]
+    return update
+
+
+def point_to_plane_icp(
+    clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float, max_iterations: int,
+    relative_fitness: float = 1e-6, relative_rmse_m: float = 1e-6,
+) -> tuple[np.ndarray, Fit, Fit]:
+    """Point-to-plane ICP of the anchor cloud onto the query cloud from ``T_a2q_m`` (4×4, metres):
+    pair within ``max_distance_m`` (:func:`fit_within`), step (:func:`point_to_plane_step`),
+    until neither fitness nor RMSE moves by more than its ``relative_*`` or ``max_iterations`` steps
+    are taken. Open3D's ``registration_icp`` with ``TransformationEstimationPointToPlane`` and its
+    default criteria, written out so that its sums run in a fixed order: Open3D's parallel
+    reductions return poses that differ by up to 1e-15 between identical runs, enough to flip
+    near-tie choices between refined poses (docs/REGISTRATION.md). Returns the pose, the fit of
+    the starting pose and the fit of the returned one."""
+    T = np.asarray(T_a2q_m, dtype=np.float64).copy()
+    tree, target, normals = clouds.tree("query"), clouds.query_m, clouds.query_normals
+    moved = clouds.anchor_m @ T[:3, :3].T + T[:3, 3]
+    start = fit = fit_within(tree, moved, max_distance_m)
+    for _ in range(int(max_iterations)):
+        update = point_to_plane_step(moved[fit.source], target[fit.target], normals[fit.target])
+        T = update @ T
+        moved = moved @ update[:3, :3].T + update[:3, 3]
+        previous, fit = fit, fit_within(tree, moved, max_distance_m)
+        if abs(previous.fitness - fit.fitness) < relative_fitness and abs(previous.rmse_m - fit.rmse_m) < relative_rmse_m:
+            break
+    return T, start, fit
+
+
+def pose_fit(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float, backward: bool = False) -> Fit:
+    """The fit of the anchor cloud moved by ``T_a2q_m`` on the query cloud (with ``backward``, of
+    the query cloud moved by its inverse on the anchor cloud)."""
+    T = np.asarray(T_a2q_m, dtype=np.float64)
+    if backward:
+        T = np.linalg.inv(T)
+    source, target = (clouds.query_m, "anchor") if backward else (clouds.anchor_m, "query")
+    return fit_within(clouds.tree(target), source @ T[:3, :3].T + T[:3, 3], max_distance_m)
 
 
 def refine_on_clouds(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float) -> IcpResult:
     """Steps 3–4 of the module doc on prepared clouds; see :func:`refine_icp` for the arguments."""
-    import open3d as o3d
-
     opts = clouds.options
     T0 = np.asarray(T_a2q_m, dtype=np.float64)
     if T0.shape != (4, 4) or not np.isfinite(T0).all():
         raise HoryonInputError(f"refine_icp: T_a2q_m must be a finite 4x4 matrix, got shape {T0.shape}")
     if not (np.isfinite(max_distance_m) and max_distance_m > 0):
         raise HoryonInputError(f"refine_icp: max_distance_m must be a positive number (metres), got {max_distance_m}")
-    a, q = clouds.anchor, clouds.query
-    if min(len(a.points), len(q.points)) < opts.min_points:
-        return IcpResult(T0, 0.0, float("nan"), False, f"too few object points ({len(a.points)} and {len(q.points)})")
-    reg = o3d.pipelines.registration
-    start = reg.evaluate_registration(a, q, max_distance_m, T0)
-    T = T0
-    criteria = reg.ICPConvergenceCriteria(max_iteration=int(opts.iterations))
-    for stage in range(int(opts.stages)):
-        d = max_distance_m / 2**stage
-        end = reg.registration_icp(a, q, d, T, reg.TransformationEstimationPointToPlane(), criteria)
-        T = end.transformation
-    T = np.asarray(T, dtype=np.float64)
-    keep = IcpResult(T0, float(start.fitness), float(start.inlier_rmse), False)
+    n_a, n_q = len(clouds.anchor_m), len(clouds.query_m)
+    if min(n_a, n_q) < opts.min_points:
+        return IcpResult(T0, 0.0, float("nan"), False, f"too few object points ({n_a} and {n_q})")
+    T, start, end = point_to_plane_icp(clouds, T0, max_distance_m, int(opts.iterations))
+    for stage in range(1, int(opts.stages)):
+        T, _, end = point_to_plane_icp(clouds, T, max_distance_m / 2**stage, int(opts.iterations))
+    keep = IcpResult(T0, start.fitness, start.rmse_m, False)
     if not np.isfinite(T).all():
         keep.reason = "ICP diverged"
         return keep
     if int(opts.stages) > 1:  # one stage: the ICP's own result is already scored at max_distance_m
-        end = reg.evaluate_registration(a, q, max_distance_m, T)
+        end = pose_fit(clouds, T, max_distance_m)
     if end.fitness < start.fitness:
         keep.reason = f"ICP lowered the fitness ({start.fitness:.3f} → {end.fitness:.3f})"
         return keep
-    return IcpResult(T, float(end.fitness), float(end.inlier_rmse), True)
+    return IcpResult(T, end.fitness, end.rmse_m, True)
 
 
 def refine_icp(
@@ -158,10 +265,5 @@ def mutual_fitness(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: fl
 
     ICP's own fitness is the first alone. Comparing crops of different regions needs both: a part
     of the object in one view fits inside the whole object in the other in one direction only."""
-    import open3d as o3d
-
-    T = np.asarray(T_a2q_m, dtype=np.float64)
-    reg = o3d.pipelines.registration
-    forward = reg.evaluate_registration(clouds.anchor, clouds.query, max_distance_m, T).fitness
-    backward = reg.evaluate_registration(clouds.query, clouds.anchor, max_distance_m, np.linalg.inv(T)).fitness
-    return float(forward), float(backward)
+    forward = pose_fit(clouds, T_a2q_m, max_distance_m).fitness
+    return forward, pose_fit(clouds, T_a2q_m, max_distance_m, backward=True).fitness
