@@ -212,6 +212,22 @@ def test_different_config_refuses_unless_overwrite(tiny, tmp_path: Path) -> None
     assert res["AR"] == 100.0 and res["ADD"] == 100.0 and len(read_per_pair(out / "per_pair.csv")) == 24
 
 
+def test_a_run_records_its_libraries_versions_without_locking_the_folder_to_them(tiny, tmp_path: Path) -> None:
+    from importlib.metadata import version
+
+    root, pairs = tiny
+    out = tmp_path / "o"
+    run_evaluation(_opts(root, pairs, out, method="identity", limit=4))
+    cfg_path = out / "config.json"
+    cfg = json.loads(cfg_path.read_text())
+    assert cfg["environment"]["numpy"] == version("numpy") and cfg["environment"]["torch"] == version("torch")
+    cfg["environment"]["numpy"] = "0.0.1"  # the folder was started under other versions: it still resumes
+    cfg_path.write_text(json.dumps(cfg))
+    with pytest.warns(UserWarning, match="other versions of numpy"):
+        res = run_evaluation(_opts(root, pairs, out, method="identity"))
+    assert res["complete"] and len(read_per_pair(out / "per_pair.csv")) == 24
+
+
 def test_shards_merge_to_the_single_run(tiny, tmp_path: Path) -> None:
     root, pairs = tiny
     ds = BopDataset(root, split="train_pbr")
