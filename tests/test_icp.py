@@ -448,13 +448,11 @@ def test_mutual_fitness_tells_a_part_matched_to_the_whole_from_the_whole() -> No
 def test_the_default_pipeline_repeats_bit_for_bit_with_predicted_masks(demo_pair) -> None:
     """Fresh estimators, the same pair: the same refined pose to the last bit. With Open3D's ICP
     the poses differed by up to 1e-15, which flipped near-tie choices in evaluation re-runs."""
+    from horyon.geometry.crop import box_from_mask
     from horyon.pipeline import PoseEstimator
 
-    frames, masks = demo_pair.frames, demo_pair.masks
-    boxes = []
-    for mask in masks:
-        rows, cols = np.nonzero(mask)
-        boxes.append((int(cols.min()), int(rows.min()), int(cols.max() - cols.min() + 1), int(rows.max() - rows.min() + 1)))
+    frames = demo_pair.frames
+    boxes = [box_from_mask(mask) for mask in demo_pair.masks]
     estimates = [
         PoseEstimator(pipeline_config("horyon", "box", "predicted"))(*frames, "object", anchor_box=boxes[0], query_box=boxes[1])
         for _ in range(2)

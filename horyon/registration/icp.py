@@ -32,6 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from horyon.errors import HoryonInputError
+from horyon.geometry.camera import transform_points
 
 
 @dataclass
@@ -193,12 +194,12 @@ def point_to_plane_icp(
     the starting pose and the fit of the returned one."""
     T = np.asarray(T_a2q_m, dtype=np.float64).copy()
     tree, target, normals = clouds.tree("query"), clouds.query_m, clouds.query_normals
-    moved = clouds.anchor_m @ T[:3, :3].T + T[:3, 3]
+    moved = transform_points(T, clouds.anchor_m)
     start = fit = fit_within(tree, moved, max_distance_m)
     for _ in range(int(max_iterations)):
         update = point_to_plane_step(moved[fit.source], target[fit.target], normals[fit.target])
         T = update @ T
-        moved = moved @ update[:3, :3].T + update[:3, 3]
+        moved = transform_points(update, moved)
         previous, fit = fit, fit_within(tree, moved, max_distance_m)
         if abs(previous.fitness - fit.fitness) < relative_fitness and abs(previous.rmse_m - fit.rmse_m) < relative_rmse_m:
             break
@@ -212,7 +213,7 @@ def pose_fit(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float, b
     if backward:
         T = np.linalg.inv(T)
     source, target = (clouds.query_m, "anchor") if backward else (clouds.anchor_m, "query")
-    return fit_within(clouds.tree(target), source @ T[:3, :3].T + T[:3, 3], max_distance_m)
+    return fit_within(clouds.tree(target), transform_points(T, source), max_distance_m)
 
 
 def refine_on_clouds(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float) -> IcpResult:
