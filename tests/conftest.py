@@ -31,11 +31,13 @@ def metric_vectors_root() -> Path:
 
 @dataclass
 class DemoPair:
-    """The first shipped demo pair: its two frames, the object's two masks and the true T_A→Q (metres)."""
+    """The first shipped demo pair: its two frames, the object's two masks, the true T_A→Q (metres) and
+    the object's standard prompt."""
 
     frames: tuple
     masks: tuple[np.ndarray, np.ndarray]
     T_a2q_m: np.ndarray
+    prompt: str = "object"
 
 
 @pytest.fixture
@@ -53,4 +55,5 @@ def demo_pair() -> DemoPair:
         frames=(ds.frame(p.scene_a, p.im_a), ds.frame(p.scene_q, p.im_q)),
         masks=(ds.mask(p.scene_a, p.im_a, p.inst_a), ds.mask(p.scene_q, p.im_q, p.inst_q)),
         T_a2q_m=T,
+        prompt=ds.prompt_table.prompt_for(int(p.obj_id), "standard"),
     )

@@ -454,7 +454,7 @@ def test_the_default_pipeline_repeats_bit_for_bit_with_predicted_masks(demo_pair
     frames = demo_pair.frames
     boxes = [box_from_mask(mask) for mask in demo_pair.masks]
     estimates = [
-        PoseEstimator(pipeline_config("horyon", "box", "predicted"))(*frames, "object", anchor_box=boxes[0], query_box=boxes[1])
+        PoseEstimator(pipeline_config("horyon", "box", "predicted"))(*frames, demo_pair.prompt, anchor_box=boxes[0], query_box=boxes[1])
         for _ in range(2)
     ]
     assert estimates[0].success and estimates[0].refined

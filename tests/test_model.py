@@ -120,6 +120,23 @@ def test_prompt_features_are_kept_per_batch_and_returned_as_copies(lite_encoder,
     assert [k[0] for k in text_encoder._kept] == [("b",), ("c",)]  # the oldest batch is dropped
 
 
+def test_minilm_attention_is_pinned_whatever_transformers_defaults_to(lite_encoder) -> None:
+    from transformers import BertModel
+
+    from horyon.model.encoders.lite import MINILM_ATTENTION, minilm_path
+
+    text_encoder = lite_encoder.text_encoder
+    assert MINILM_ATTENTION == "eager" and text_encoder.bert.config._attn_implementation == "eager"
+    text_encoder._kept.clear()
+    ours, mask = text_encoder(["blue hole puncher", "red mug"])
+    batch = text_encoder.tokenizer(["blue hole puncher", "red mug"], padding=True, return_tensors="pt")
+    sdpa = BertModel.from_pretrained(str(minilm_path()), local_files_only=True, attn_implementation="sdpa").eval()
+    with torch.no_grad():
+        other = sdpa(input_ids=batch["input_ids"], attention_mask=batch["attention_mask"]).last_hidden_state
+    real = mask[..., None]
+    assert torch.allclose(ours * real, other * real, atol=1e-4)  # the same model; only the kernel differs
+
+
 def test_checkpoint_roundtrip_gives_identical_outputs(lite_encoder, tmp_path) -> None:
     torch.manual_seed(1)
     cfg = HoryonConfig(**SMALL)
