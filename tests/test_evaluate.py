@@ -250,6 +250,29 @@ def test_shards_merge_to_the_single_run(tiny, tmp_path: Path) -> None:
         merge_shards([*shard_dirs[:2], odd], tmp_path / "m3")
 
 
+def test_a_merge_of_shards_run_under_other_versions_records_each_shard_s(tiny, tmp_path: Path) -> None:
+    root, pairs = tiny
+    ds = BopDataset(root, split="train_pbr")
+    shard_dirs = [tmp_path / f"s{i}" for i in range(2)]
+    for i, d in enumerate(shard_dirs):
+        run_evaluation(_opts(root, pairs, d, shard=(i, 2)), method=FakeMethod(ds))
+    merge_shards(shard_dirs, tmp_path / "same")
+    same = json.loads((tmp_path / "same" / "config.json").read_text())
+    assert "shard_environments" not in same  # one environment: nothing more to record
+    cfg_path = shard_dirs[1] / "config.json"
+    cfg = json.loads(cfg_path.read_text())
+    cfg["environment"]["numpy"] = "0.0.1"  # shard 1 ran on another machine
+    cfg_path.write_text(json.dumps(cfg))
+    with pytest.warns(UserWarning, match="different library versions"):
+        merge_shards(shard_dirs, tmp_path / "mixed")
+    mixed = json.loads((tmp_path / "mixed" / "config.json").read_text())
+    assert mixed["shard_environments"]["1/2"]["numpy"] == "0.0.1"
+    assert mixed["shard_environments"]["0/2"] == same["environment"] == mixed["environment"]
+    scores = [json.loads((tmp_path / name / "results.json").read_text()) for name in ("mixed", "same")]
+    assert scores[0]["config"].pop("shard_environments")["1/2"]["numpy"] == "0.0.1"
+    assert scores[0] == scores[1]  # the same scores and config otherwise
+
+
 def test_external_poses(tiny, tmp_path: Path) -> None:
     root, pairs = tiny
     ds = BopDataset(root, split="train_pbr")
