@@ -37,7 +37,7 @@ class DemoPair:
     frames: tuple
     masks: tuple[np.ndarray, np.ndarray]
     T_a2q_m: np.ndarray
-    prompt: str = "object"
+    prompt: str
 
 
 @pytest.fixture

@@ -72,9 +72,9 @@ def _merge_shards(shard_dirs: list[Path], out: Path, overwrite: bool) -> dict:
             f"merged shards hold {len(set(ids))} distinct pairs ({len(ids)} rows) but the pair list has {ref['n_pairs_in_file']}"
         )
     config = dict(ref, shard=None)
-    environments = {cfg["shard"]: cfg.get("environment") for _, cfg in sorted(configs, key=lambda t: t[1]["shard"])}
-    if len({json.dumps(e, sort_keys=True) for e in environments.values()}) > 1:
-        config["shard_environments"] = environments  # ``environment`` alone would claim the first shard's for all
+    if any(cfg.get("environment") != ref.get("environment") for _, cfg in configs):
+        # ``environment`` alone would claim the first shard's for all
+        config["shard_environments"] = {cfg["shard"]: cfg.get("environment") for _, cfg in configs}
         warnings.warn(f"the shards of {out} ran under different library versions: config.json records each shard's",
                       stacklevel=3)
     out = Path(out)
