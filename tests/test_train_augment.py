@@ -1,17 +1,21 @@
-"""Colour jitter ranges, camera degradation and flip geometry (plain torch)."""
+"""Colour jitter ranges, the camera look, camera degradation and flip geometry (plain torch)."""
 
 from __future__ import annotations
 
+import pytest
 import torch
 
+from horyon.errors import HoryonInputError
 from horyon.train.augment import (
     DegradeParams,
     JitterParams,
     colour_jitter,
     degrade,
     gaussian_blur,
+    photometric,
     sample_degrade,
 )
+from horyon.train.config import AugmentConfig, TrainConfig
 from horyon.train.augment import flip_intrinsics, flip_maps, grayscale, rotate_hue, sample_jitter
 
 
@@ -85,6 +89,33 @@ def test_degrade_draws_blur_in_source_pixels_and_keeps_the_unit_range():
     assert torch.equal(degrade(x, DegradeParams()), x)
     noisy = degrade(torch.full((3, 64, 64), 0.5), DegradeParams(0.0, 0.05), torch.Generator().manual_seed(2))
     assert abs(float(noisy.std()) - 0.05) < 0.005
+
+
+def _chroma(rgb: torch.Tensor) -> float:
+    """Mean max − min over the channels: 0 for grey pixels."""
+    return float((rgb.max(0).values - rgb.min(0).values).mean())
+
+
+def test_camera_look_darkens_and_dulls_a_share_of_views_reproducibly():
+    x = torch.rand(3, 32, 32, generator=torch.Generator().manual_seed(3)) * 0.5 + 0.5  # a bright render
+    x[0] = 1.0  # and a saturated one
+    still = AugmentConfig(brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0)
+    looked = AugmentConfig(brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0, camera_look=1.0)
+
+    assert torch.equal(photometric(x, still, 1.0, torch.Generator().manual_seed(0)), x)
+    outs = [photometric(x, looked, 1.0, torch.Generator().manual_seed(s)) for s in range(20)]
+    assert torch.equal(outs[0], photometric(x, looked, 1.0, torch.Generator().manual_seed(0)))  # seeded
+    assert all(o.shape == x.shape and o.min() >= 0 and o.max() <= 1 for o in outs)
+    assert float(torch.stack(outs).mean()) < float(x.mean()) - 0.05  # exposure 0.45–1.05: darker on average
+    assert sum(_chroma(o) for o in outs) / len(outs) < _chroma(x)  # saturation 0.35–1: duller
+    half = AugmentConfig(brightness=0.0, contrast=0.0, saturation=0.0, hue=0.0, camera_look=0.5)
+    changed = sum(not torch.equal(photometric(x, half, 1.0, torch.Generator().manual_seed(s)), x) for s in range(200))
+    assert 70 < changed < 130  # about half of the views
+
+
+def test_camera_look_share_is_validated():
+    with pytest.raises(HoryonInputError, match="camera_look"):
+        TrainConfig(augment=AugmentConfig(camera_look=1.5)).validate()
 
 
 def test_flipped_intrinsics_back_project_to_the_same_point():

@@ -95,7 +95,11 @@ def test_encoder_cache_build_resume_and_flips(lmo, encoder_model, tmp_path):
                     cache_fingerprint(encoder_model.config.to_dict(), 1.1, other, aug, "lmo", 0), progress=False)
 
 
-def test_degradation_is_baked_into_jittered_copies_and_fingerprinted(lmo, encoder_model, tmp_path):
+@pytest.mark.parametrize("option, fp_key, value", [
+    ({"blur_sigma_px": 1.5, "noise_std": 0.03}, "degrade", [1.5, 0.03]),
+    ({"camera_look": 1.0}, "camera_look", 1.0),
+])
+def test_camera_augmentation_is_baked_into_jittered_copies_and_fingerprinted(lmo, encoder_model, tmp_path, option, fp_key, value):
     from horyon.train.cache import build_cache, cache_fingerprint
 
     ds, pairs = lmo
@@ -103,15 +107,15 @@ def test_degradation_is_baked_into_jittered_copies_and_fingerprinted(lmo, encode
     views = [pairs[0].view_a]
     prompts = [ds.prompts()[pairs[0].obj_id]["standard"]]
     cc = CacheConfig(enabled=True, copies=2, views_per_shard=2)
-    plain_aug, deg_aug = AugmentConfig(), AugmentConfig(blur_sigma_px=1.5, noise_std=0.03)
+    plain_aug, deg_aug = AugmentConfig(), AugmentConfig(**option)
     fp_plain = cache_fingerprint(encoder_model.config.to_dict(), 1.1, cc, plain_aug, "lmo", 0)
     fp_deg = cache_fingerprint(encoder_model.config.to_dict(), 1.1, cc, deg_aug, "lmo", 0)
-    assert "degrade" not in fp_plain and fp_deg["degrade"] == [1.5, 0.03]  # caches built before the option stay valid
+    assert fp_key not in fp_plain and fp_deg[fp_key] == value  # caches built before the option stay valid
     plain = build_cache(encoder_model, loader, views, prompts, tmp_path / "plain", cc, plain_aug, fp_plain, progress=False)
     deg = build_cache(encoder_model, loader, views, prompts, tmp_path / "deg", cc, deg_aug, fp_deg, progress=False)
     key = view_key(views[0])
     assert torch.equal(plain.image_maps(key, 0)["s2"], deg.image_maps(key, 0)["s2"])  # copy 0 stays clean
-    assert not torch.equal(plain.image_maps(key, 1)["s2"], deg.image_maps(key, 1)["s2"])  # same jitter, + blur/noise
+    assert not torch.equal(plain.image_maps(key, 1)["s2"], deg.image_maps(key, 1)["s2"])  # the option changed copy 1
     assert loader(views[0]).crop_px_per_src_px > 0
 
 

@@ -1,5 +1,5 @@
-"""Training augmentations in plain torch: colour jitter, camera degradation (blur, noise), and flips of a
-view with its geometry.
+"""Training augmentations in plain torch: a camera look, colour jitter, camera degradation (blur, noise),
+and flips of a view with its geometry.
 
 A flipped view keeps every 3D point: its feature-grid intrinsics become ``fx → −fx, cx → w − cx``
 (horizontal) or ``fy → −fy, cy → h − cy`` (vertical), so back-projecting a flipped pixel with the flipped
@@ -8,11 +8,15 @@ depth gives the same camera point, and the GT pose T_A→Q stays valid.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
+import numpy as np
 import torch
+
+from horyon.synth.camera_look import CameraLook, apply_camera_look
 
 if TYPE_CHECKING:
     from horyon.train.config import AugmentConfig
@@ -122,12 +126,28 @@ def degrade(rgb: torch.Tensor, p: DegradeParams, generator: torch.Generator | No
     return out.clamp(0.0, 1.0)
 
 
-def photometric(rgb: torch.Tensor, augment: AugmentConfig, crop_px_per_src_px: float, generator: torch.Generator | None = None) -> torch.Tensor:
-    """Colour jitter, then camera degradation when ``augment.degrades``: (..., 3, H, W) in [0, 1] → same shape.
+def camera_look(rgb: torch.Tensor, crop_px_per_src_px: float, generator: torch.Generator | None = None) -> torch.Tensor:
+    """One random camera look (:func:`horyon.synth.camera_look.apply_camera_look`) on a (3, H, W) float
+    crop in [0, 1], its blur drawn in source-image pixels and scaled to the crop; values are rounded to
+    uint8 levels, as the look works on 8-bit images."""
+    look = CameraLook()
+    look = dataclasses.replace(look, blur_px=tuple(b * float(crop_px_per_src_px) for b in look.blur_px))
+    rng = np.random.default_rng(int(torch.randint(2**62, (1,), generator=generator)))
+    u8 = (rgb.clamp(0.0, 1.0) * 255.0 + 0.5).to(torch.uint8).permute(1, 2, 0).contiguous().numpy()
+    return torch.from_numpy(apply_camera_look(u8, rng, look)).permute(2, 0, 1).to(rgb.dtype) / 255.0
 
-    Draws, in order, the jitter factors, the degradation and its noise from ``generator``.
+
+def photometric(rgb: torch.Tensor, augment: AugmentConfig, crop_px_per_src_px: float, generator: torch.Generator | None = None) -> torch.Tensor:
+    """With ``augment.camera_look`` > 0 a camera look for that share of views, then colour jitter, then camera
+    degradation when ``augment.degrades``: (3, H, W) in [0, 1] → same shape ((..., 3, H, W) without the look).
+
+    Draws, in order, the look (when on), the jitter factors, the degradation and its noise from ``generator``.
     """
     a = augment
+    if a.camera_look > 0.0 and float(torch.rand(1, generator=generator)) < a.camera_look:
+        if rgb.ndim != 3:
+            raise ValueError(f"photometric: the camera look takes one (3, H, W) image, got {tuple(rgb.shape)}")
+        rgb = camera_look(rgb, crop_px_per_src_px, generator)
     out = colour_jitter(rgb, sample_jitter(a.brightness, a.contrast, a.saturation, a.hue, generator))
     if a.degrades:
         out = degrade(out, sample_degrade(a.blur_sigma_px, a.noise_std, crop_px_per_src_px, generator), generator)

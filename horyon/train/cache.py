@@ -5,7 +5,7 @@ Layout of ``DIR``::
     meta.json              what the cache was built for (encoder config, crop, jitter, dataset); checked on reuse
     index.json             view key → shard file; rewritten atomically after each finished shard
     shards/NNNNN.safetensors   per view: ``{key}/c{copy}/{map}`` float16 image maps (copy 0 unjittered,
-                           copies 1.. colour-jittered and, when set, blurred and noised), ``{key}/mask|depth_m|K|T_m2c_mm|obj_id`` geometry
+                           copies 1.. colour-jittered and, when set, under a camera look, blurred and noised), ``{key}/mask|depth_m|K|T_m2c_mm|obj_id`` geometry
     text.safetensors + text.json   token features (L_real, D) float32 per prompt string
 
 Colour jitter and degradation cannot be applied to cached features, hence the ``copies`` pre-jittered versions per view.
@@ -53,6 +53,8 @@ def cache_fingerprint(model_config: dict, crop_margin: float, cache: CacheConfig
     }
     if augment.degrades:  # absent when off: older caches stay valid
         fp["degrade"] = [augment.blur_sigma_px, augment.noise_std]
+    if augment.camera_look > 0:
+        fp["camera_look"] = augment.camera_look
     return fp
 
 

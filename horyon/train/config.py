@@ -61,6 +61,10 @@ class AugmentConfig:
     and camera degradation: Gaussian blur with σ uniform in ``[0, blur_sigma_px]`` source-image pixels, then
     Gaussian noise with std uniform in ``[0, noise_std]`` (both off by default).
 
+    ``camera_look``: the share of augmented views first shown under a random camera look
+    (:func:`horyon.synth.camera_look.apply_camera_look`: darker, duller, colour-cast, as real RGB-D
+    cameras are; its blur drawn in source-image pixels); 0 = off.
+
     ``flip_mode``: ``"pair"`` flips both views the same way (a mirrored world, physically consistent),
     ``"independent"`` draws a flip per view.
     """
@@ -74,6 +78,7 @@ class AugmentConfig:
     hue: float = 0.05
     blur_sigma_px: float = 0.0  # max σ of a Gaussian blur, source-image pixels (0 = off)
     noise_std: float = 0.0  # max std of additive Gaussian noise, intensity in [0, 1] (0 = off)
+    camera_look: float = 0.0  # share of augmented views under a random camera look (0 = off)
 
     @property
     def degrades(self) -> bool:
@@ -160,7 +165,7 @@ class TrainConfig:
             raise HoryonInputError(f"{where}: data.val_prompt_variant must be one of {PROMPT_VARIANTS}")
         if self.augment.flip_mode not in ("pair", "independent"):
             raise HoryonInputError(f"{where}: augment.flip_mode must be 'pair' or 'independent', got {self.augment.flip_mode!r}")
-        for name in ("hflip_p", "vflip_p"):
+        for name in ("hflip_p", "vflip_p", "camera_look"):
             p = getattr(self.augment, name)
             if not 0.0 <= p <= 1.0:
                 raise HoryonInputError(f"{where}: augment.{name} must be in [0, 1], got {p}")
