@@ -15,8 +15,8 @@ from horyon.train.augment import (
     photometric,
     sample_degrade,
 )
-from horyon.train.config import AugmentConfig, TrainConfig
 from horyon.train.augment import flip_intrinsics, flip_maps, grayscale, rotate_hue, sample_jitter
+from horyon.train.config import AugmentConfig, TrainConfig
 
 
 def _img(seed=0):

@@ -107,15 +107,15 @@ def test_camera_augmentation_is_baked_into_jittered_copies_and_fingerprinted(lmo
     views = [pairs[0].view_a]
     prompts = [ds.prompts()[pairs[0].obj_id]["standard"]]
     cc = CacheConfig(enabled=True, copies=2, views_per_shard=2)
-    plain_aug, deg_aug = AugmentConfig(), AugmentConfig(**option)
+    plain_aug, option_aug = AugmentConfig(), AugmentConfig(**option)
     fp_plain = cache_fingerprint(encoder_model.config.to_dict(), 1.1, cc, plain_aug, "lmo", 0)
-    fp_deg = cache_fingerprint(encoder_model.config.to_dict(), 1.1, cc, deg_aug, "lmo", 0)
-    assert fp_key not in fp_plain and fp_deg[fp_key] == value  # caches built before the option stay valid
+    fp_option = cache_fingerprint(encoder_model.config.to_dict(), 1.1, cc, option_aug, "lmo", 0)
+    assert fp_key not in fp_plain and fp_option[fp_key] == value  # caches built before the option stay valid
     plain = build_cache(encoder_model, loader, views, prompts, tmp_path / "plain", cc, plain_aug, fp_plain, progress=False)
-    deg = build_cache(encoder_model, loader, views, prompts, tmp_path / "deg", cc, deg_aug, fp_deg, progress=False)
+    augmented = build_cache(encoder_model, loader, views, prompts, tmp_path / "augmented", cc, option_aug, fp_option, progress=False)
     key = view_key(views[0])
-    assert torch.equal(plain.image_maps(key, 0)["s2"], deg.image_maps(key, 0)["s2"])  # copy 0 stays clean
-    assert not torch.equal(plain.image_maps(key, 1)["s2"], deg.image_maps(key, 1)["s2"])  # the option changed copy 1
+    assert torch.equal(plain.image_maps(key, 0)["s2"], augmented.image_maps(key, 0)["s2"])  # copy 0 stays clean
+    assert not torch.equal(plain.image_maps(key, 1)["s2"], augmented.image_maps(key, 1)["s2"])  # the option changed copy 1
     assert loader(views[0]).crop_px_per_src_px > 0
 
 
