@@ -67,6 +67,21 @@ def test_both_directions_adds_each_query_pixels_nearest_anchor_once() -> None:
     assert torch.all(key[1:] >= key[:-1])
 
 
+@pytest.mark.parametrize("chunk", [1, 7, 64, 1000])
+def test_matches_do_not_depend_on_the_chunk(chunk) -> None:
+    fa, fq = _unit_map(8, 20, 20, 3), _unit_map(8, 20, 20, 4)
+    mask_a, mask_q = torch.rand(20, 20, generator=torch.Generator().manual_seed(5)) < 0.6, torch.ones(20, 20, dtype=torch.bool)
+    ref = match_dense_features(fa, fq, mask_a, mask_q, mu_t=0.6, max_matches=None, both_directions=True)
+    m = match_dense_features(fa, fq, mask_a, mask_q, mu_t=0.6, max_matches=None, both_directions=True, chunk=chunk)
+    assert len(ref.idx_a) > 240  # every masked anchor pixel and the query pixels' own nearest anchors
+
+    def pairs(x):  # order can differ only between distances equal to the last bit (BLAS may sum rows in another order)
+        return {(int(a), int(q)): (float(d), bool(mu)) for a, q, d, mu in zip(x.idx_a, x.idx_q, x.distance, x.mutual)}
+
+    got, want = pairs(m), pairs(ref)
+    assert got.keys() == want.keys() and all(got[k][1] == want[k][1] and abs(got[k][0] - want[k][0]) < 1e-6 for k in got)
+
+
 def test_grid_and_mask_resampling_conventions() -> None:
     uv = grid_to_crop_uv(torch.tensor([0, 5, 6]), 3, 3, 192)  # stride 64 cells
     assert np.allclose(uv, [[32, 32], [160, 96], [32, 160]])

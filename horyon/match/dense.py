@@ -27,14 +27,15 @@ def match_dense_features(
     mask_q: torch.Tensor,
     mu_t: float = 0.25,
     max_matches: int | None = 2000,
-    chunk: int = 1024,
+    chunk: int = 256,
     both_directions: bool = False,
 ) -> DenseMatches:
     """Nearest-neighbour matches between A's and Q's masked features.
 
     features_* (D, h, w) unit-norm; mask_* (h, w) bool. Every masked anchor pixel takes its
-    nearest masked query pixel (cosine, matrix products in chunks of ``chunk`` rows: 1024 keeps a chunk's similarities
-    in cache, 1.3–1.7× faster than 4096 on one CPU thread, the same matches); with
+    nearest masked query pixel (cosine, matrix products in chunks of ``chunk`` rows: the same matches for
+    any chunk up to a similarity's last bit; one thread of this 2-core CPU, lmo-s2 crops of about 4,000
+    masked pixels: 64–68 ms per pair at 256, 82–84 at 128 and 512, 101 at 1024); with
     ``both_directions`` every masked query pixel also takes its nearest masked anchor pixel (the
     same products give it; a mutual pair is listed once). Pairs with d = ½(1 − cos) > ``mu_t``
     are rejected. When more than ``max_matches`` remain (None: no cap), mutual nearest neighbours
