@@ -215,15 +215,19 @@ def test_different_config_refuses_unless_overwrite(tiny, tmp_path: Path) -> None
 def test_a_run_records_its_libraries_versions_without_locking_the_folder_to_them(tiny, tmp_path: Path) -> None:
     from importlib.metadata import version
 
+    import torch
+
     root, pairs = tiny
     out = tmp_path / "o"
     run_evaluation(_opts(root, pairs, out, method="identity", limit=4))
     cfg_path = out / "config.json"
     cfg = json.loads(cfg_path.read_text())
     assert cfg["environment"]["numpy"] == version("numpy") and cfg["environment"]["torch"] == version("torch")
+    assert cfg["environment"]["torch_threads"] == str(torch.get_num_threads())
     cfg["environment"]["numpy"] = "0.0.1"  # the folder was started under other versions: it still resumes
+    cfg["environment"]["torch_threads"] = str(torch.get_num_threads() + 1)  # ... and another thread count
     cfg_path.write_text(json.dumps(cfg))
-    with pytest.warns(UserWarning, match="other versions of numpy"):
+    with pytest.warns(UserWarning, match=r"other versions \(or thread counts\) of numpy, torch_threads"):
         res = run_evaluation(_opts(root, pairs, out, method="identity"))
     assert res["complete"] and len(read_per_pair(out / "per_pair.csv")) == 24
 
@@ -263,7 +267,7 @@ def test_a_merge_of_shards_run_under_other_versions_records_each_shard_s(tiny, t
     cfg = json.loads(cfg_path.read_text())
     cfg["environment"]["numpy"] = "0.0.1"  # shard 1 ran on another machine
     cfg_path.write_text(json.dumps(cfg))
-    with pytest.warns(UserWarning, match="different library versions"):
+    with pytest.warns(UserWarning, match="different library versions or thread counts"):
         merge_shards(shard_dirs, tmp_path / "mixed")
     mixed = json.loads((tmp_path / "mixed" / "config.json").read_text())
     assert mixed["shard_environments"]["1/2"]["numpy"] == "0.0.1"

@@ -66,10 +66,14 @@ def identity(config: dict, ignore: tuple[str, ...] = ()) -> dict:
 
 
 def environment() -> dict[str, str | None]:
-    """Python's version and those of :data:`ENVIRONMENT_PACKAGES` (None: not installed). The same code
-    can score differently under other versions, so every run records them."""
+    """Python's version, those of :data:`ENVIRONMENT_PACKAGES` (None: not installed) and torch's thread
+    count. The same code can score differently under other versions, and under another thread count
+    (a product summed in other blocks moves near-tie choices: on lmo-s2 one thread and two gave other
+    poses for 129 of 500 pairs, −0.50 ± 0.48 AR), so every run records them."""
     import platform
     from importlib.metadata import PackageNotFoundError, version
+
+    import torch
 
     def installed(name: str) -> str | None:
         try:
@@ -77,7 +81,8 @@ def environment() -> dict[str, str | None]:
         except PackageNotFoundError:
             return None
 
-    return {"python": platform.python_version(), **{name: installed(name) for name in ENVIRONMENT_PACKAGES}}
+    return {"python": platform.python_version(), **{name: installed(name) for name in ENVIRONMENT_PACKAGES},
+            "torch_threads": str(torch.get_num_threads())}
 
 
 def config_diff(a: dict, b: dict) -> list[str]:
@@ -120,8 +125,8 @@ def prepare_outdir(out: Path, config: dict, overwrite: bool) -> None:
             )
         moved = config_diff(old.get("environment") or {}, config.get("environment") or {})
         if moved:
-            warnings.warn(f"--out {out} was started under other versions of {', '.join(moved)}: its pairs mix "
-                          "both; config.json now records these", stacklevel=2)
+            warnings.warn(f"--out {out} was started under other versions (or thread counts) of {', '.join(moved)}: "
+                          "its pairs mix both; config.json now records these", stacklevel=2)
     if overwrite:
         for name in existing:
             p = out / name

@@ -75,7 +75,7 @@ def _merge_shards(shard_dirs: list[Path], out: Path, overwrite: bool) -> dict:
     if any(cfg.get("environment") != ref.get("environment") for _, cfg in configs):
         # ``environment`` alone would claim the first shard's for all
         config["shard_environments"] = {cfg["shard"]: cfg.get("environment") for _, cfg in configs}
-        warnings.warn(f"the shards of {out} ran under different library versions: config.json records each shard's",
+        warnings.warn(f"the shards of {out} ran under different library versions or thread counts: config.json records each shard's",
                       stacklevel=3)
     out = Path(out)
     prepare_outdir(out, config, overwrite)
