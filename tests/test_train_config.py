@@ -48,6 +48,8 @@ def test_overrides_apply_over_file(tmp_path):
         ("augment.hflip_p=1.5", "hflip_p"),
         ("augment.blur_sigma_px=-1", "blur_sigma_px"),
         ("augment.noise_std=0.9", "noise_std"),
+        ("data.rename=1.5", "data.rename"),
+        ("data.rename_choices=0", "rename_choices"),
         ("model.crop_size=big", "model.crop_size"),
         ("justtext", "key=value"),
     ],

@@ -93,6 +93,34 @@ def test_prompt_variants_are_drawn_from_the_config(lmo):
     assert seen == {"generic", "no_name"}
 
 
+def test_renamed_prompts_swap_the_name_for_fixed_training_nouns():
+    from horyon.train.data import renamed_prompts
+    from horyon.train.localiser_data import rename_vocabulary
+
+    prompts = {7: {"name": "mug", "standard": "pink plastic mug", "generic": "mug", "no_name": "pink plastic round object"}}
+    standard = renamed_prompts(prompts, 7, "standard", 8)
+    assert len(set(standard)) == 8 and standard == renamed_prompts(prompts, 7, "standard", 8)  # fixed per object
+    nouns = [p.removeprefix("pink plastic ") for p in standard]
+    assert all(p.startswith("pink plastic ") for p in standard) and "mug" not in nouns
+    assert set(nouns) <= set(rename_vocabulary()) and not set(nouns) & set(rename_vocabulary(held_out=True))
+    assert set(renamed_prompts(prompts, 7, "generic", 8)) <= set(rename_vocabulary())
+    assert renamed_prompts(prompts, 7, "no_name", 8) == []  # says no name
+
+
+@pytest.mark.parametrize("share", [0.0, 0.5, 1.0])
+def test_rename_swaps_a_share_of_the_training_prompts(lmo, share):
+    ds, pairs = lmo
+    d = _dataset(lmo, AugmentConfig(), prompt_variants=["standard"], rename=share)
+    renamed = 0
+    for epoch in range(20):
+        d.set_epoch(epoch)
+        it = d[0]
+        renamed += it["prompt"] != ds.prompts()[pairs[0].obj_id]["standard"]
+        assert it["prompt"] in [ds.prompts()[pairs[0].obj_id]["standard"], *d.renamed(pairs[0].obj_id, "standard")]
+    assert renamed == {0.0: 0, 1.0: 20}.get(share, renamed) and (share != 0.5 or 4 <= renamed <= 16)
+    assert _dataset(lmo, AugmentConfig(), train=False, rename=1.0)[0]["prompt"] == ds.prompts()[pairs[0].obj_id]["standard"]
+
+
 def test_count_matches(lmo):
     counts = count_matches(_dataset(lmo, None, train=False), progress=False)
     assert len(counts) == 6 and all(0 <= c <= 500 for c in counts) and max(counts) > 50

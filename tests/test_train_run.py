@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -126,6 +127,24 @@ def _cfg(root, out, steps, cached=False, extra=()):
             f"cache.enabled={str(cached).lower()}", "cache.copies=2", f"output_dir={out}", "trainer.progress_bar=false", *extra]
     over += [f"model.{k}={list(v) if isinstance(v, tuple) else v}" for k, v in TINY.items()]
     return load_train_config(None, over)
+
+
+def test_renamed_prompts_are_in_the_encoder_cache(lmo_s2_root, encoder_model, tmp_path):
+    from horyon.data.bop import BopDataset
+    from horyon.data.pairs import read_pairs
+    from horyon.train.data import renamed_prompts
+    from horyon.train.run import train
+
+    out = tmp_path / "run"
+    res = train(_cfg(lmo_s2_root, out, 2, True, ["data.rename=1.0", "data.rename_choices=2"]), progress=False,
+                encoder=encoder_model.encoder)
+    assert res.global_step == 2  # every renamed prompt drawn was found in the cache
+    cached = set(json.loads((out / "cache" / "text.json").read_text()))
+    prompts = BopDataset(lmo_s2_root, "test").prompts()
+    for obj in {p.obj_id for p in read_pairs(out / "pairs_train.csv")}:
+        for variant in ("standard", "generic"):
+            renamed = renamed_prompts(prompts, obj, variant, 2)
+            assert len(renamed) == 2 and set(renamed) <= cached
 
 
 class _CountSteps:

@@ -36,6 +36,13 @@ class DataConfig:
     without one, ``num_pairs`` pairs are drawn with :mod:`horyon.data.pairs` (seeded). The pairs used are
     saved in the output directory. ``val_fraction`` of the pairs (or ``val_pairs`` when given) are held out for validation;
     ``val_on_train`` validates on the training pairs themselves (the overfitting check).
+
+    ``rename``: the share of training samples whose ``standard`` or ``generic`` prompt names an
+    unrelated noun instead of the object (``"pink plastic mug"`` → ``"pink plastic goldfish"``), one of
+    ``rename_choices`` nouns fixed per object (:func:`horyon.train.data.renamed_prompts`, so that the
+    encoder cache can hold them) from the training half of
+    :func:`horyon.train.localiser_data.rename_vocabulary`. The synthetic objects have a dozen names
+    and a user's have any. Off in the shipped recipe (measured in docs/MODEL_CARD.md).
     """
 
     root: str = ""
@@ -53,6 +60,8 @@ class DataConfig:
     min_matches: int = 50
     match_radius_m: float = 0.005
     num_workers: int = 0
+    rename: float = 0.0
+    rename_choices: int = 8
 
 
 @dataclass
@@ -163,6 +172,10 @@ class TrainConfig:
             raise HoryonInputError(f"{where}: data.prompt_variants must be a non-empty subset of {PROMPT_VARIANTS}, got {self.data.prompt_variants}")
         if self.data.val_prompt_variant not in PROMPT_VARIANTS:
             raise HoryonInputError(f"{where}: data.val_prompt_variant must be one of {PROMPT_VARIANTS}")
+        if not 0.0 <= self.data.rename <= 1.0:
+            raise HoryonInputError(f"{where}: data.rename must be a share in [0, 1], got {self.data.rename}")
+        if not isinstance(self.data.rename_choices, int) or self.data.rename_choices < 1:
+            raise HoryonInputError(f"{where}: data.rename_choices must be a positive integer, got {self.data.rename_choices!r}")
         if self.augment.flip_mode not in ("pair", "independent"):
             raise HoryonInputError(f"{where}: augment.flip_mode must be 'pair' or 'independent', got {self.augment.flip_mode!r}")
         for name in ("hflip_p", "vflip_p", "camera_look"):

@@ -27,6 +27,28 @@ from horyon.core.units import pose_mm_to_m, relative_pose
 from horyon.train.augment import flip_intrinsics, flip_maps, photometric
 from horyon.train.config import AugmentConfig, DataConfig
 
+#: Prompt variants that say the object's name, the ones :attr:`DataConfig.rename` swaps it in.
+NAMED_VARIANTS = ("standard", "generic")
+#: Seeds the nouns each object is renamed with (with the object id; independent of the run's seed).
+RENAME_SEED = 1223
+
+
+def renamed_prompts(prompts: dict[int, dict[str, str]], obj_id: int, variant: str, choices: int) -> list[str]:
+    """Object ``obj_id``'s ``variant`` prompt with its name swapped for each of ``choices`` nouns of
+    the training half of :func:`~horyon.train.localiser_data.rename_vocabulary`, drawn once per
+    object (seeded by :data:`RENAME_SEED` and the id, so every run and its encoder cache agree).
+    Empty when the prompt does not say the name."""
+    from horyon.train.localiser_data import rename_vocabulary, swap_name
+
+    name = prompts.get(int(obj_id), {}).get("name", "")
+    text = PairDataset.prompt_text(prompts, obj_id, variant)
+    if not name or name not in text:
+        return []
+    nouns = rename_vocabulary()
+    picks = np.random.default_rng([RENAME_SEED, int(obj_id)]).choice(len(nouns), size=min(int(choices), len(nouns)), replace=False)
+    return [swap_name(text, name, nouns[int(i)]) for i in picks]
+
+
 def view_key(view: tuple[int, int, int]) -> str:
     """Stable string key of a (scene, image, instance) view, e.g. ``"2-10-3"``."""
     return "-".join(str(int(v)) for v in view)
@@ -145,6 +167,7 @@ class PairDataset(torch.utils.data.Dataset):
         self.train = train
         self.seed = int(seed)
         self.epoch = 0
+        self._renamed: dict[tuple[int, str], list[str]] = {}
         for p in self.pairs:
             self.prompt(p.obj_id, data.val_prompt_variant)  # fail early on a missing prompt
 
@@ -157,6 +180,13 @@ class PairDataset(torch.utils.data.Dataset):
 
     def prompt(self, obj_id: int, variant: str) -> str:
         return self.prompt_text(self.prompts, obj_id, variant)
+
+    def renamed(self, obj_id: int, variant: str) -> list[str]:
+        """:func:`renamed_prompts` of the object (kept)."""
+        key = (int(obj_id), variant)
+        if key not in self._renamed:
+            self._renamed[key] = renamed_prompts(self.prompts, obj_id, variant, self.data.rename_choices)
+        return self._renamed[key]
 
     @staticmethod
     def prompt_text(prompts: dict[int, dict[str, str]], obj_id: int, variant: str) -> str:
@@ -186,6 +216,10 @@ class PairDataset(torch.utils.data.Dataset):
         else:
             variant = self.data.val_prompt_variant
         prompt = self.prompt(pair.obj_id, variant)
+        if self.train and self.data.rename > 0 and variant in NAMED_VARIANTS:  # no extra draws when off
+            options = self.renamed(pair.obj_id, variant)
+            if float(torch.rand(1, generator=g)) < self.data.rename and options:
+                prompt = options[int(torch.randint(len(options), (1,), generator=g))]
         item: dict[str, Any] = {"pair_id": pair.pair_id, "obj_id": pair.obj_id, "prompt": prompt, "T_a2q_m": torch.from_numpy(T)}
         flips = self._draw_flips(g)
         for side, geo, idx, view, (hf, vf) in (

@@ -28,7 +28,7 @@ from horyon.io.images import atomic_write_text
 from horyon.train.config import TrainConfig
 from horyon.core.config import flatten
 from horyon.data.pairs import Pair
-from horyon.train.data import PairDataset, ViewLoader, count_matches
+from horyon.train.data import NAMED_VARIANTS, PairDataset, ViewLoader, count_matches, renamed_prompts
 
 HEAD_FILE = "horyon-head.safetensors"
 LAST_CKPT = "last.ckpt"
@@ -138,6 +138,10 @@ def prepare(cfg: TrainConfig, model, out: Path, progress: bool = True) -> Prepar
         all_views = sorted({v for p in train_pairs + val_pairs for v in (p.view_a, p.view_q)})
         variants = set(cfg.data.prompt_variants) | {cfg.data.val_prompt_variant}
         texts = [PairDataset.prompt_text(prompts, p.obj_id, v) for p in train_pairs + val_pairs for v in variants]
+        if cfg.data.rename > 0:  # the renamed prompts training may draw
+            named = [v for v in cfg.data.prompt_variants if v in NAMED_VARIANTS]
+            objects = sorted({p.obj_id for p in train_pairs})
+            texts += [t for o in objects for v in named for t in renamed_prompts(prompts, o, v, cfg.data.rename_choices)]
         fp = cache_fingerprint(model.config.to_dict(), cfg.data.crop_margin, cfg.cache, cfg.augment,
                                f"{Path(cfg.data.root).resolve()}:{cfg.data.split}", cfg.seed)
         features = build_cache(model, loader, all_views, texts, cache_dir, cfg.cache, cfg.augment, fp, cfg.seed, progress=progress)
