@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -108,6 +109,44 @@ def test_resume_and_refusal(tiny: Path, tmp_path: Path) -> None:
     (tmp_path / "x.txt").write_text("not ours")
     with pytest.raises(HoryonInputError):
         generate(tmp_path, TINY, progress=False, overwrite=True)
+
+
+def test_the_config_records_photos_and_versions_and_resume_checks_them(tmp_path: Path, monkeypatch) -> None:
+    from importlib.metadata import version
+
+    from horyon.synth import textures
+
+    cfg = SynthConfig(scenes=2, views_per_scene=1, seed=11, targets_per_scene=1, pairs=10, scene=SceneConfig(width=64, height=48))
+    out = tmp_path / "ds"
+    generate(out, cfg, progress=False)
+    cfg_path = out / "synth_config.json"
+    record = json.loads(cfg_path.read_text())
+    assert record["photos"] == [name for name, _ in textures.shipped_images()]
+    assert record["environment"]["numpy"] == version("numpy") and "scikit-learn" in record["environment"]
+    assert f"numpy {version('numpy')}" in (out / "README.md").read_text()
+
+    def unfinish() -> None:
+        (out / "train" / "000001" / "scene_gt_info.json").unlink()
+
+    unfinish()  # resumed under another numpy: it finishes, warns, and records this one
+    record["environment"]["numpy"] = "0.0.1"
+    cfg_path.write_text(json.dumps(record))
+    with pytest.warns(UserWarning, match="other versions of numpy"):
+        generate(out, cfg, progress=False)
+    assert json.loads(cfg_path.read_text())["environment"]["numpy"] == version("numpy")
+
+    unfinish()  # textured with other photos than this installation has: refused, naming both
+    record = json.loads(cfg_path.read_text())
+    cfg_path.write_text(json.dumps({**record, "photos": ["some other photo"]}))
+    with pytest.raises(HoryonInputError, match=r"textured with the photos \['some other photo'\]"):
+        generate(out, cfg, progress=False)
+
+    # a folder written before photos and versions were recorded still resumes, without a warning
+    cfg_path.write_text(json.dumps(cfg.to_json()))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        generate(out, cfg, progress=False)
+    assert json.loads(cfg_path.read_text())["photos"] == record["photos"]
 
 
 def _digest(folder: Path) -> dict[str, str]:

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from horyon.core.environment import changed_keys, package_versions
 from horyon.data.pairs import Pair
 from horyon.errors import HoryonInputError
 from horyon.evaluate.records import read_per_pair, row_to_record
@@ -70,23 +71,9 @@ def environment() -> dict[str, str | None]:
     count. The same code can score differently under other versions, and under another thread count
     (a product summed in other blocks moves near-tie choices: on lmo-s2 one thread and two gave other
     poses for 129 of 500 pairs, −0.50 ± 0.48 AR), so every run records them."""
-    import platform
-    from importlib.metadata import PackageNotFoundError, version
-
     import torch
 
-    def installed(name: str) -> str | None:
-        try:
-            return version(name)
-        except PackageNotFoundError:
-            return None
-
-    return {"python": platform.python_version(), **{name: installed(name) for name in ENVIRONMENT_PACKAGES},
-            "torch_threads": str(torch.get_num_threads())}
-
-
-def config_diff(a: dict, b: dict) -> list[str]:
-    return sorted(k for k in set(a) | set(b) if a.get(k) != b.get(k))
+    return {**package_versions(ENVIRONMENT_PACKAGES), "torch_threads": str(torch.get_num_threads())}
 
 
 def is_our_config(path: Path) -> bool:
@@ -117,13 +104,13 @@ def prepare_outdir(out: Path, config: dict, overwrite: bool) -> None:
         if not cfg_path.is_file():
             raise HoryonInputError(f"--out {out} holds {existing} but no config.json; pass --overwrite to replace them")
         old = json.loads(cfg_path.read_text())
-        diff = config_diff(identity(old), identity(config))
+        diff = changed_keys(identity(old), identity(config))
         if diff:
             raise HoryonInputError(
                 f"--out {out} holds a run with a different config (differs in: {', '.join(diff)}); "
                 "use another --out or pass --overwrite to discard it"
             )
-        moved = config_diff(old.get("environment") or {}, config.get("environment") or {})
+        moved = changed_keys(old.get("environment") or {}, config.get("environment") or {})
         if moved:
             warnings.warn(f"--out {out} was started under other versions (or thread counts) of {', '.join(moved)}: "
                           "its pairs mix both; config.json now records these", stacklevel=2)

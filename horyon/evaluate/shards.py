@@ -10,11 +10,12 @@ import warnings
 from dataclasses import fields
 from pathlib import Path
 
+from horyon.core.environment import changed_keys
 from horyon.data.pairs import Pair, read_pairs
 from horyon.errors import HoryonInputError
 from horyon.evaluate.options import parse_shard
 from horyon.evaluate.records import PER_PAIR_HEADER, read_per_pair
-from horyon.evaluate.run_folder import LOCATION_KEYS, config_diff, finalise, identity, prepare_outdir, sha256_file
+from horyon.evaluate.run_folder import LOCATION_KEYS, finalise, identity, prepare_outdir, sha256_file
 from horyon.io.images import atomic_write_text
 
 
@@ -50,7 +51,7 @@ def _merge_shards(shard_dirs: list[Path], out: Path, overwrite: bool) -> dict:
     # locations are stored relative to the shard's folder: make them absolute again
     ref = {k: (str((Path(ref_dir) / v).resolve()) if k in LOCATION_KEYS and isinstance(v, str) else v) for k, v in ref.items()}
     for d, cfg in configs[1:]:
-        diff = config_diff(identity(ref, ("shard",)), identity(cfg, ("shard",)))
+        diff = changed_keys(identity(ref, ("shard",)), identity(cfg, ("shard",)))
         if diff:
             raise HoryonInputError(f"cannot merge {ref_dir} and {d}: configs differ in {', '.join(diff)}")
     n = {v[1] for v in shards.values()}

@@ -17,11 +17,13 @@ from __future__ import annotations
 import json
 import shutil
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from horyon.core.environment import changed_keys, package_versions
 from horyon.errors import HoryonInputError
 from horyon.io.images import atomic_write_text, write_png
 from horyon.synth import bop_writer, sources
@@ -31,6 +33,9 @@ from horyon.synth.scene import SceneConfig, ViewResult, render_view, sample_came
 from horyon.synth.textures import IMAGE_SOURCES
 
 TOP_LEVEL = ("models", "prompts.json", "objects.json", "camera.json", "synth_config.json", "README.md", "pairs.csv")
+#: Distributions whose versions can shape the files (meshes, textures, renders, noise), recorded in
+#: synth_config.json's ``environment``: the same command gave other datasets on other installations.
+SYNTH_PACKAGES = ("numpy", "opencv-python-headless", "open3d-cpu", "open3d", "trimesh", "pybullet", "scikit-learn")
 
 
 @dataclass(frozen=True)
@@ -115,24 +120,42 @@ def scene_finished(out: Path, cfg: SynthConfig, scene_id: int) -> bool:
         return False
 
 
+def config_record(cfg: SynthConfig) -> dict:
+    """What synth_config.json holds: the config, ``photos`` (the installed photos that texture objects,
+    tables and backgrounds, :func:`~horyon.synth.textures.shipped_images`: with other photos, or none,
+    the same config makes another dataset) and ``environment`` (Python's and :data:`SYNTH_PACKAGES`'
+    versions; recorded, not compared)."""
+    from horyon.synth.textures import shipped_images
+
+    return {**cfg.to_json(), "photos": [name for name, _ in shipped_images()],
+            "environment": package_versions(SYNTH_PACKAGES)}
+
+
+def _same_dataset(old: dict, new: dict) -> bool:
+    ignore = {"environment"} | (set() if "photos" in old else {"photos"})  # folders written before photos were recorded
+    return {k: v for k, v in old.items() if k not in ignore} == {k: v for k, v in new.items() if k not in ignore}
+
+
 def prepare_output(out: Path, cfg: SynthConfig, overwrite: bool) -> bool:
     """Check the output folder. Returns True when it is already complete (nothing to do).
 
     A folder holding another config, or unrelated files, is refused unless ``overwrite`` (which removes
-    only what this generator writes).
+    only what this generator writes); so is one textured with other photos than this installation
+    finds. Resuming under other package versions warns: its scenes then mix both.
     """
     cfg_path = out / "synth_config.json"
     if out.exists() and not out.is_dir():
         raise HoryonInputError(f"--out {out} exists and is not a folder")
     if out.is_dir() and any(out.iterdir()):
-        same = cfg_path.is_file() and json.loads(cfg_path.read_text()) == cfg.to_json()
+        record = config_record(cfg)
+        old = json.loads(cfg_path.read_text()) if cfg_path.is_file() else None
+        same = old is not None and _same_dataset(old, record)
         complete = same and (out / "pairs.csv").is_file() and all(
             scene_finished(out, cfg, s) for s in range(cfg.scenes))
         if overwrite:
-            if not cfg_path.is_file():
+            if old is None:
                 raise HoryonInputError(f"--out {out} is not empty and holds no synth_config.json: refusing to "
                                        "delete files this generator did not write; pick an empty folder")
-            old = json.loads(cfg_path.read_text())
             for name in (*TOP_LEVEL, old.get("split", cfg.split)):
                 p = out / name
                 if p.is_dir():
@@ -143,10 +166,19 @@ def prepare_output(out: Path, cfg: SynthConfig, overwrite: bool) -> bool:
         if complete:
             raise HoryonInputError(f"--out {out} already holds this finished dataset; pass --overwrite to "
                                    "regenerate it")
+        if old is not None and not same and _same_dataset({**old, "photos": None}, {**record, "photos": None}):
+            raise HoryonInputError(
+                f"--out {out} was textured with the photos {old['photos']}, and this installation finds "
+                f"{record['photos']} (scikit-learn's sample images): resuming would mix two datasets; "
+                "resume where those photos are installed, or pick an empty folder")
         if not same:
-            what = "a dataset made with another configuration" if cfg_path.is_file() else "other files"
+            what = "a dataset made with another configuration" if old is not None else "other files"
             raise HoryonInputError(f"--out {out} holds {what}; resume only with the same arguments, pick an empty "
                                    "folder, or pass --overwrite")
+        moved = changed_keys(old["environment"], record["environment"]) if "environment" in old else []
+        if moved:
+            warnings.warn(f"--out {out} was started under other versions of {', '.join(moved)}: its scenes mix "
+                          "both; synth_config.json now records these", stacklevel=3)
     return False
 
 
@@ -281,6 +313,9 @@ def readme_text(cfg: SynthConfig, objects: list[SynthObject], command: str, n_pa
     for name, _ in shipped_images():  # photos may texture objects, table tops and backgrounds
         lines.append(f"* photo crops (textures, table tops, backgrounds) from {name}: {IMAGE_SOURCES[name]}")
     lines += ["", "Per object (obj_id: source):", ""] + [f"* {o.obj_id}: {o.source}" for o in objects]
+    versions = ", ".join(f"{k} {v}" for k, v in package_versions(SYNTH_PACKAGES).items() if v is not None)
+    lines += ["", "## Software", "", (f"Made with {versions} (synth_config.json: `environment`); other versions "
+                                       "of these may render other files from the same command.")]
     return "\n".join(lines) + "\n"
 
 
@@ -331,7 +366,7 @@ def generate(out: Path, cfg: SynthConfig, overwrite: bool = False, progress: boo
     out = Path(out)
     prepare_output(out, cfg, overwrite)
     out.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(out / "synth_config.json", json.dumps(cfg.to_json(), indent=2) + "\n")
+    atomic_write_text(out / "synth_config.json", json.dumps(config_record(cfg), indent=2) + "\n")
     objects = build_objects(cfg)
     write_object_files(out, cfg, objects)
     assignment = assign_targets(len(objects), cfg.scenes, cfg.targets_per_scene, cfg.seed)
