@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import warnings
 
 import numpy as np
 import pytest
@@ -232,3 +233,19 @@ def test_cli_reports_bad_config(tmp_path, capsys):
     assert main(["train", "--config", str(f), "optim.nope=3"]) == 2
     assert main(["train", "--config", str(f)]) == 2  # data.root not set
     assert "data.root" in capsys.readouterr().err
+
+
+def test_a_pair_list_longer_than_num_pairs_warns_and_is_cut(tmp_path):
+    from horyon.data.pairs import Pair, write_pairs
+    from horyon.train.config import load_train_config
+    from horyon.train.run import select_pairs
+
+    write_pairs(tmp_path / "pairs.csv", [Pair(i, 0, i, 0, 1, i, 0, 1) for i in range(10)])
+    cfg = load_train_config(None, [f"data.root={tmp_path}", "data.num_pairs=6", "data.val_fraction=0.0"])
+    with pytest.warns(UserWarning, match=r"lists 10 pairs and data.num_pairs = 6: training uses the first 6"):
+        train_pairs, _ = select_pairs(cfg, None)
+    assert [p.pair_id for p in train_pairs] == list(range(6))
+    cfg = load_train_config(None, [f"data.root={tmp_path}", "data.num_pairs=10", "data.val_fraction=0.0"])
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert len(select_pairs(cfg, None)[0]) == 10

@@ -32,7 +32,8 @@ class DataConfig:
 
     ``root`` is a BOP-format dataset (``horyon synth`` writes one; so do BOP ``train_pbr`` sets) with a
     ``prompts.json``; ``pairs`` a pair-list CSV (``pair_id,scene_a,im_a,inst_a,scene_q,im_q,inst_q,obj_id``);
-    when empty, the first ``num_pairs`` of ``ROOT/pairs.csv`` (written by ``horyon synth``) are used, or,
+    when empty, the first ``num_pairs`` of ``ROOT/pairs.csv`` (written by ``horyon synth``; a warning says when it
+    lists more) are used, or,
     without one, ``num_pairs`` pairs are drawn with :mod:`horyon.data.pairs` (seeded). The pairs used are
     saved in the output directory. ``val_fraction`` of the pairs (or ``val_pairs`` when given) are held out for validation;
     ``val_on_train`` validates on the training pairs themselves (the overfitting check).

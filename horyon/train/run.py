@@ -17,6 +17,7 @@ from __future__ import annotations
 import json
 import os
 import time
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -79,7 +80,11 @@ def select_pairs(cfg: TrainConfig, dataset) -> tuple[list[Pair], list[Pair]]:
     if d.pairs:
         pairs = read_pairs(d.pairs)
     elif shipped.is_file():
-        pairs = read_pairs(shipped)[: d.num_pairs]
+        listed = read_pairs(shipped)
+        if len(listed) > d.num_pairs:
+            warnings.warn(f"{shipped} lists {len(listed)} pairs and data.num_pairs = {d.num_pairs}: training uses "
+                          f"the first {d.num_pairs} (set data.num_pairs={len(listed)} for all)", stacklevel=2)
+        pairs = listed[: d.num_pairs]
     else:
         pairs = make_pairs(dataset, d.num_pairs, seed=cfg.seed, min_visib=d.min_visib_fract)
     if d.val_pairs:
