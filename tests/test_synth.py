@@ -111,7 +111,7 @@ def test_resume_and_refusal(tiny: Path, tmp_path: Path) -> None:
         generate(tmp_path, TINY, progress=False, overwrite=True)
 
 
-def test_the_config_records_photos_and_versions_and_resume_checks_them(tmp_path: Path, monkeypatch) -> None:
+def test_the_config_records_photos_and_versions_and_resume_checks_them(tmp_path: Path) -> None:
     from importlib.metadata import version
 
     from horyon.synth import textures

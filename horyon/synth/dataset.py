@@ -131,9 +131,11 @@ def config_record(cfg: SynthConfig) -> dict:
             "environment": package_versions(SYNTH_PACKAGES)}
 
 
-def _same_dataset(old: dict, new: dict) -> bool:
-    ignore = {"environment"} | (set() if "photos" in old else {"photos"})  # folders written before photos were recorded
-    return {k: v for k, v in old.items() if k not in ignore} == {k: v for k, v in new.items() if k not in ignore}
+def _same_dataset(old: dict, new: dict, ignore: tuple[str, ...] = ()) -> bool:
+    """Whether two :func:`config_record` s agree apart from ``environment`` and ``ignore`` (and ``photos``
+    when ``old`` was written before photos were recorded)."""
+    skip = {"environment", *ignore} | (set() if "photos" in old else {"photos"})
+    return {k: v for k, v in old.items() if k not in skip} == {k: v for k, v in new.items() if k not in skip}
 
 
 def prepare_output(out: Path, cfg: SynthConfig, overwrite: bool) -> bool:
@@ -166,7 +168,7 @@ def prepare_output(out: Path, cfg: SynthConfig, overwrite: bool) -> bool:
         if complete:
             raise HoryonInputError(f"--out {out} already holds this finished dataset; pass --overwrite to "
                                    "regenerate it")
-        if old is not None and not same and _same_dataset({**old, "photos": None}, {**record, "photos": None}):
+        if old is not None and not same and _same_dataset(old, record, ignore=("photos",)):
             raise HoryonInputError(
                 f"--out {out} was textured with the photos {old['photos']}, and this installation finds "
                 f"{record['photos']} (scikit-learn's sample images): resuming would mix two datasets; "
