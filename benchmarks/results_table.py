@@ -209,7 +209,8 @@ def main() -> int:
             "",
             "Self crop: the offline localiser (docs/MODEL_CARD.md, \"The localiser\") finds the object from the prompt "
             "in both whole images: the region scorer ranks the depth proposals of each view, the pair of regions is "
-            "chosen among each view's four best by text and appearance together, and both views are found or not "
+            "chosen among each view's four best by text, appearance and metric size together (docs/MODEL_CARD.md, "
+            "\"Metric size in the cross-view choice\"), and both views are found or not "
             f"found together{pair_threshold_phrase(args.runs)}.",
             "",
             ablation_table(args.runs, "self"),

@@ -44,18 +44,27 @@ def test_reference_choice_weighs_text_against_appearance():
 def two_views():
     """Two views of one synthetic layout: a red and a blue can of the same shape, no other object,
     both cans inside both images (the first such layout of seeds 0, 1, ...)."""
+    return _first_layout_inside(_views)
 
+
+def _first_layout_inside(make):
     def inside(box, W, H):
         return box is not None and box[0] > 2 and box[1] > 2 and box[0] + box[2] < W - 3 and box[1] + box[3] < H - 3
 
     for seed in range(50):
-        views = _views(seed)
+        views = make(seed)
         if all(inside(b, f.width, f.height) for f, boxes in views for b in boxes):
             return views
     pytest.skip("no layout with both cans inside both views")
 
 
-def _views(seed):
+@pytest.fixture(scope="module")
+def two_sizes():
+    """Two views of two red cans that differ only in height (115 and 55 mm)."""
+    return _first_layout_inside(lambda seed: _views(seed, colours=((200, 30, 30),) * 2, heights_mm=(115.0, 55.0)))
+
+
+def _views(seed, colours=((200, 30, 30), (30, 70, 200)), heights_mm=(115.0, 115.0)):
     from horyon.core.frame import Intrinsics, RGBDFrame
     from horyon.geometry.crop import box_from_mask
     from horyon.synth import catalog, shapes, textures
@@ -64,8 +73,8 @@ def _views(seed):
 
     rng = np.random.default_rng(seed)
     cans = [SynthObject(k + 1, "can", "cylindrical", "metal", "solid",
-                        catalog.to_mesh(shapes.can(34.0, 115.0), textures.solid(np.array(c)), f"can{k}"))
-            for k, c in enumerate(((200, 30, 30), (30, 70, 200)))]
+                        catalog.to_mesh(shapes.can(34.0, h), textures.solid(np.array(c)), f"can{k}"))
+            for k, (c, h) in enumerate(zip(colours, heights_mm))]
     cfg = SceneConfig(distractors=(0, 0), distance_mm=(500.0, 700.0), elevation_deg=(35.0, 60.0))
     layout = sample_layout(cans, rng, cfg)
     K = cfg.K
@@ -94,6 +103,53 @@ def test_half_known_query_follows_the_anchor_box(two_views):
         assert box_iou_xywh(query.box_xywh, boxes_q[k]) >= 0.5, k  # "metal can" fits both: the box decides
     a, q = loc.localise_pair(fa, fq, "blue metal can", ViewHint(), ViewHint())
     assert box_iou_xywh(a.box_xywh, boxes_a[1]) >= 0.5 and box_iou_xywh(q.box_xywh, boxes_q[1]) >= 0.5
+
+
+def test_size_agreement_compares_top_height_and_footprint_length():
+    from horyon.localise.cross_view import size_agreement
+
+    e_a = np.array([[0.10, 0.05, 0.20, 0.10], [0.02, 0.01, 0.08, 0.05]])  # top, mean height, major, minor (m)
+    e_q = np.array([[0.10, 0.90, 0.20, 0.90], [0.20, 0.10, 0.04, 0.05]])
+    s = size_agreement(e_a, e_q)
+    assert s.shape == (2, 2)
+    assert s[0, 0] == 0.0  # mean height and the footprint's shorter side are not compared
+    assert s[1, 1] == pytest.approx(-np.log(10.0) - np.log(2.0))
+    assert np.allclose(s, size_agreement(e_q, e_a).T)
+    assert size_agreement(np.zeros((1, 4)), np.full((1, 4), 1e-4))[0, 0] == 0.0  # both under the 1 mm floor
+
+
+def test_the_same_object_has_the_same_size_in_both_views(two_sizes):
+    """Rendered views of a tall and a short red can (the prompt and the colour fit both): each
+    can's regions agree in size across the views more than the two cans do, and the pair chosen
+    is one can in both views."""
+    from horyon.core.contracts import ViewHint
+    from horyon.localise.cross_view import size_agreement
+    from horyon.localise.scoring import box_iou_xywh
+    from horyon.localise.self_localise import SelfLocaliser
+    from horyon.weights import default_region_scorer_path
+
+    if default_region_scorer_path() is None:
+        pytest.skip("no packaged region scorer in this install")
+    (fa, boxes_a), (fq, boxes_q) = two_sizes
+    loc = SelfLocaliser(min_region_confidence=1e-6, pair_min_confidence=1e-6)
+    regions = []
+    for frame, boxes in ((fa, boxes_a), (fq, boxes_q)):
+        scored = loc.scored_regions(frame, "red metal can")
+        ious = np.array([[box_iou_xywh(p, b) for p in scored[0].boxes_xywh] for b in boxes])
+        assert (ious.max(1) >= 0.5).all()  # each can is a proposal
+        regions.append(loc._features(frame, scored, ious.argmax(1)).extents_m)
+    agree = size_agreement(*regions)
+    assert agree[0, 0] > agree[0, 1] and agree[1, 1] > agree[1, 0]
+    a, q = loc.localise_pair(fa, fq, "red metal can", ViewHint(), ViewHint())
+    same = [box_iou_xywh(a.box_xywh, boxes_a[k]) >= 0.5 and box_iou_xywh(q.box_xywh, boxes_q[k]) >= 0.5 for k in (0, 1)]
+    assert any(same)
+    with pytest.raises(Exception, match="cross_view_size_weight"):
+        SelfLocaliser(cross_view_size_weight=-1.0)
+    from horyon.localise.cross_view import RegionFeatures
+
+    sizes_only = SelfLocaliser(cross_view_weight=0.0, cross_view_embedding_weight=0.0)
+    unsized = RegionFeatures(np.ones((2, 5)))  # a given box that no proposal fills has no size
+    assert np.array_equal(sizes_only._similarity(unsized, RegionFeatures(np.ones((3, 5)), extents_m=np.ones((3, 4)))), np.zeros((2, 3)))
 
 
 def test_weighted_similarity_and_pair_confidence():
@@ -137,9 +193,11 @@ def test_both_views_are_found_together_or_not_at_all(two_views):
     assert "two views together" not in each.localise_pair(fa, fq, "blue metal can", ViewHint(), ViewHint())[0].reason
     scored = loc.scored_regions(fa, "metal can")
     cand = loc._candidates(scored[2])
-    descriptors, features = loc._features(fa, scored, cand)
-    assert len(cand) == min(4, len(scored[0])) and descriptors.shape[0] == features.shape[0] == len(cand)
-    assert features.shape[1] == 1280  # the classifier's pooled features of the candidates' crops
+    features = loc._features(fa, scored, cand)
+    assert len(cand) == min(4, len(scored[0]))
+    assert features.descriptors.shape[0] == features.embeddings.shape[0] == features.extents_m.shape[0] == len(cand)
+    assert features.embeddings.shape[1] == 1280  # the classifier's pooled features of the candidates' crops
+    assert features.extents_m.shape[1] == 4
     with pytest.raises(Exception, match="pair_decision"):
         SelfLocaliser(pair_decision="both")
     with pytest.raises(Exception, match="cross_view_candidates"):

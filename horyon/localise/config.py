@@ -58,6 +58,9 @@ class SelfLocaliserConfig:
             (:mod:`horyon.localise.cross_view`); 0 = each view alone.
         cross_view_embedding_weight: the weight of the two regions' ImageNet-classifier feature
             cosine in the same choice (0 = descriptors only).
+        cross_view_size_weight: the weight of the two regions' metric-size agreement in the same
+            choice (:func:`~horyon.localise.cross_view.size_agreement`: the top's height above the
+            support plane and the footprint's longer side; 0 = sizes not compared).
         cross_view_candidates: the choice considers each view's this many most probable regions
             (their crops are what the classifier sees).
         pair_decision: with both views to localise, ``"pair"``: both views are found when the chosen
@@ -84,6 +87,7 @@ class SelfLocaliserConfig:
     min_region_confidence: float = 0.25
     cross_view_weight: float = 10.0
     cross_view_embedding_weight: float = 10.0
+    cross_view_size_weight: float = 2.0
     cross_view_candidates: int = 4
     pair_decision: str = "pair"
     pair_min_confidence: float | None = 0.15

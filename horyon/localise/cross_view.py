@@ -11,7 +11,10 @@ and with one view's region known (the user's box: the half-known case) only j is
 the known region's descriptor as reference. ``w = 0`` is the independent per-view choice. A
 second similarity, the cosine of the ImageNet classifier's pooled features of the two regions'
 crops (:meth:`horyon.localise.label_evidence.LabelEvidence.embeddings`, a real-image feature that
-the renders did not shape), is added with its own weight (:func:`weighted_similarity`).
+the renders did not shape), is added with its own weight (:func:`weighted_similarity`), and a
+third, the agreement of the two regions' metric size (:func:`size_agreement`): a rigid object
+is as big in both views, and of its measured sizes the height of its top above the support plane
+and the longer side of its footprint change least with the viewpoint.
 
 With neither box given, the two views are "found" or "not found" together
 (:func:`pair_confidence`): the object is in both views by the task's premise, so a confident view
@@ -24,7 +27,20 @@ them another way (the pipeline's ``pose_checked_pairs``: a pose from each, judge
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+
+
+@dataclass
+class RegionFeatures:
+    """What the cross-view choice compares of R regions of one view: region-scorer descriptors
+    (R, D), the classifier's pooled features of their crops (R, C), and their metric extents (R, 4)
+    in metres (:func:`~horyon.localise.depth_proposals.region_extents_m`); None where not computed."""
+
+    descriptors: np.ndarray
+    embeddings: np.ndarray | None = None
+    extents_m: np.ndarray | None = None
 
 
 def unit_rows(x: np.ndarray) -> np.ndarray:
@@ -49,12 +65,47 @@ def cosine_similarity(x_a: np.ndarray, x_q: np.ndarray) -> np.ndarray:
     return unit_rows(x_a) @ unit_rows(x_q).T
 
 
+#: The columns of :func:`~horyon.localise.depth_proposals.region_extents_m` that
+#: :func:`size_agreement` compares: the top's height above the plane, the footprint's longer side.
+SIZE_COLUMNS = (0, 2)
+
+
+def size_agreement(extents_a_m: np.ndarray, extents_q_m: np.ndarray, floor_m: float = 0.001) -> np.ndarray:
+    """(Pa, Pq) agreement of the regions' metric size: ``−Σ_c |log(e_a[c] / e_q[c])|`` over the
+    :data:`SIZE_COLUMNS` of their (P, 4) extents in metres
+    (:func:`~horyon.localise.depth_proposals.region_extents_m`), each floored
+    at ``floor_m``. 0 for equal sizes; −log 2 ≈ −0.69 for each size that doubles."""
+    cols = list(SIZE_COLUMNS)
+    log_a = np.log(np.maximum(np.asarray(extents_a_m, np.float64)[:, cols], floor_m))
+    log_q = np.log(np.maximum(np.asarray(extents_q_m, np.float64)[:, cols], floor_m))
+    return -np.abs(log_a[:, None, :] - log_q[None, :, :]).sum(-1)
+
+
 def weighted_similarity(terms: list[tuple[float, np.ndarray | None]]) -> np.ndarray:
     """Σ weight · similarity over the (weight, (Pa, Pq) similarity) terms whose weight is > 0."""
     used = [w * np.asarray(s, np.float64) for w, s in terms if w > 0 and s is not None]
     if not used:
         raise ValueError("weighted_similarity: no term with a positive weight")
     return np.sum(used, axis=0)
+
+
+def region_similarity(
+    a: RegionFeatures, q: RegionFeatures, appearance_dim: int,
+    appearance_weight: float, embedding_weight: float, size_weight: float,
+) -> np.ndarray:
+    """(Ra, Rq) :func:`weighted_similarity` of the descriptors' appearance, the classifier features'
+    cosine and the sizes' agreement; a term either side lacks is left out, and with none left the
+    similarity is 0 (e.g. sizes alone, against a given box that no proposal fills)."""
+    embedded = a.embeddings is not None and q.embeddings is not None
+    sized = a.extents_m is not None and q.extents_m is not None
+    terms = [
+        (appearance_weight, appearance_similarity(a.descriptors, q.descriptors, appearance_dim)),
+        (embedding_weight, cosine_similarity(a.embeddings, q.embeddings) if embedded else None),
+        (size_weight, size_agreement(a.extents_m, q.extents_m) if sized else None),
+    ]
+    if not any(w > 0 and s is not None for w, s in terms):
+        return np.zeros((len(a.descriptors), len(q.descriptors)))
+    return weighted_similarity(terms)
 
 
 def pair_confidence(p_a: np.ndarray, p_q: np.ndarray, i: int, j: int) -> float:

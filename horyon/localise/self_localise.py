@@ -45,6 +45,7 @@ from horyon.localise.gdino import Detection, DetectionCache, image_digest
 from horyon.core.config import with_overrides
 from horyon.core.contracts import Localisation, ViewHint
 from horyon.localise.config import SelfLocaliserConfig
+from horyon.localise.cross_view import RegionFeatures
 from horyon.weights import default_localiser_path, default_region_scorer_path
 from horyon.core.frame import RGBDFrame
 
@@ -159,7 +160,7 @@ class SelfLocaliser:
                 raise HoryonInputError(f"{name} must be in (0, 1), got {getattr(cfg, name)}")
         if cfg.pair_min_confidence is not None and not 0.0 < float(cfg.pair_min_confidence) < 1.0:
             raise HoryonInputError(f"pair_min_confidence must be in (0, 1) or None, got {cfg.pair_min_confidence}")
-        for name in ("cross_view_weight", "cross_view_embedding_weight"):
+        for name in ("cross_view_weight", "cross_view_embedding_weight", "cross_view_size_weight"):
             if float(getattr(cfg, name)) < 0:
                 raise HoryonInputError(f"{name} must be ≥ 0, got {getattr(cfg, name)}")
         if not isinstance(cfg.pose_checked_pairs, int) or cfg.pose_checked_pairs < 1:
@@ -326,18 +327,24 @@ class SelfLocaliser:
         """Indices of the ``cross_view_candidates`` most probable regions (``probs`` with "not here" last)."""
         return np.argsort(-np.asarray(probs[:-1]), kind="stable")[: int(self.config.cross_view_candidates)]
 
-    def _features(self, frame: RGBDFrame, scored: tuple, regions: np.ndarray) -> tuple[np.ndarray, np.ndarray | None]:
-        """Descriptors (R, D) and classifier features (R, C) (None without the classifier) of the
-        view's proposals ``regions``."""
-        props, descriptors, _ = scored
-        if self.labels is None:
-            return descriptors[regions], None
-        boxes = [props.boxes_xywh[int(k)] for k in regions]
-        return descriptors[regions], self.labels.embeddings(frame.rgb, props.labels, boxes, [int(k) + 1 for k in regions])
+    def _features(self, frame: RGBDFrame, scored: tuple, regions: np.ndarray) -> RegionFeatures:
+        """What the cross-view choice compares of the view's proposals ``regions``."""
+        from horyon.localise.depth_proposals import region_extents_m
 
-    def _reference(self, frame: RGBDFrame, box_xywh: tuple, scored: tuple | None) -> tuple[np.ndarray, np.ndarray | None]:
+        props, descriptors, _ = scored
+        embeddings = extents = None
+        if self.labels is not None:
+            boxes = [props.boxes_xywh[int(k)] for k in regions]
+            embeddings = self.labels.embeddings(frame.rgb, props.labels, boxes, [int(k) + 1 for k in regions])
+        if self.config.cross_view_size_weight > 0 and props.plane is not None:
+            K = np.asarray(frame.intrinsics.K, np.float64)
+            extents = region_extents_m(frame.depth_m, K, props.labels, len(props), props.plane)[regions]
+        return RegionFeatures(descriptors[regions], embeddings, extents)
+
+    def _reference(self, frame: RGBDFrame, box_xywh: tuple, scored: tuple | None) -> RegionFeatures:
         """:meth:`_features` of the object under a given box: the depth proposal that best fills
-        the box (IoU ≥ 0.3), else the box's own pixels."""
+        the box (IoU ≥ 0.3), else the box's own pixels (then without a metric size: the box holds
+        the background too)."""
         from horyon.localise.scoring import box_iou_xywh
 
         if scored is not None:
@@ -350,19 +357,15 @@ class SelfLocaliser:
         if not labels.any():
             raise HoryonInputError(f"{frame.name}: the given box {box_xywh} lies outside the image")
         embedding = None if self.labels is None else self.labels.embeddings(frame.rgb, labels, [tuple(box_xywh)])
-        return self.scorer.descriptors(frame.rgb, labels, 1), embedding
+        return RegionFeatures(self.scorer.descriptors(frame.rgb, labels, 1), embedding, None)
 
-    def _similarity(self, a: tuple, q: tuple) -> np.ndarray:
-        """(Ra, Rq) weighted similarity (:func:`~horyon.localise.cross_view.weighted_similarity`) of
-        two sets of :meth:`_features`."""
-        from horyon.localise.cross_view import appearance_similarity, cosine_similarity, weighted_similarity
+    def _similarity(self, a: RegionFeatures, q: RegionFeatures) -> np.ndarray:
+        """(Ra, Rq) :func:`~horyon.localise.cross_view.region_similarity` of two sets of :meth:`_features`."""
+        from horyon.localise.cross_view import region_similarity
 
         cfg = self.config
-        embedded = a[1] is not None and q[1] is not None
-        return weighted_similarity([
-            (float(cfg.cross_view_weight), appearance_similarity(a[0], q[0], self.scorer.config.appearance_dim)),
-            (float(cfg.cross_view_embedding_weight), cosine_similarity(a[1], q[1]) if embedded else None),
-        ])
+        weights = (cfg.cross_view_weight, cfg.cross_view_embedding_weight, cfg.cross_view_size_weight)
+        return region_similarity(a, q, self.scorer.config.appearance_dim, *(float(w) for w in weights))
 
     def _alone(self, frame: RGBDFrame, prompt: str, hint: ViewHint, scored: tuple | None) -> Localisation:
         """One view by itself, as :meth:`__call__` decides it, from its already scored regions."""
@@ -397,7 +400,8 @@ class SelfLocaliser:
         k = int(self.config.pose_checked_pairs if k is None else k)
         frames, hints = (anchor, query), (anchor_hint, query_hint)
         cfg = self.config
-        similar = cfg.cross_view_weight > 0 or (self.labels is not None and cfg.cross_view_embedding_weight > 0)
+        similar = (cfg.cross_view_weight > 0 or cfg.cross_view_size_weight > 0
+                   or (self.labels is not None and cfg.cross_view_embedding_weight > 0))
         if self.scorer is None or not similar or all(h.box_xywh is not None for h in hints):
             return [(self(anchor, prompt, anchor_hint), self(query, prompt, query_hint))]
         scored = [self.scored_regions(f, prompt) for f in frames]
