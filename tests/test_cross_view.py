@@ -123,7 +123,7 @@ def test_the_same_object_has_the_same_size_in_both_views(two_sizes):
     can's regions agree in size across the views more than the two cans do, and the pair chosen
     is one can in both views."""
     from horyon.core.contracts import ViewHint
-    from horyon.localise.cross_view import size_agreement
+    from horyon.localise.cross_view import RegionFeatures, size_agreement
     from horyon.localise.scoring import box_iou_xywh
     from horyon.localise.self_localise import SelfLocaliser
     from horyon.weights import default_region_scorer_path
@@ -145,8 +145,6 @@ def test_the_same_object_has_the_same_size_in_both_views(two_sizes):
     assert any(same)
     with pytest.raises(Exception, match="cross_view_size_weight"):
         SelfLocaliser(cross_view_size_weight=-1.0)
-    from horyon.localise.cross_view import RegionFeatures
-
     sizes_only = SelfLocaliser(cross_view_weight=0.0, cross_view_embedding_weight=0.0)
     unsized = RegionFeatures(np.ones((2, 5)))  # a given box that no proposal fills has no size
     assert np.array_equal(sizes_only._similarity(unsized, RegionFeatures(np.ones((3, 5)), extents_m=np.ones((3, 4)))), np.zeros((2, 3)))
