@@ -5,11 +5,12 @@ the margin absorbs small numeric differences between machines):
 
 * the demo sample's 2 pairs (synthetic, shipped, never skips): AR 86.2, ADD(S) 100 → floor 70 / 100;
 * 40 fixed lmo-s2 pairs (``tests/data/lmo_s2_regression_pairs.csv``, the first 40 of the table's
-  500): AR 79.4 (XFeat† 73.1 through the same pipeline, 56.3 without the ICP refinement) → floor 68.
+  500): AR 79.7 (XFeat† 73.1 through the same pipeline, 56.3 without the ICP refinement) → floor 68.
   Before the added XFeat† matches and the refinement the default scored 63.1 here; with one
   registration hypothesis instead of three, 73.8; with the refined poses compared by ICP fitness
   alone (``refine.free_space=false``), 74.2; with only the XFeat† registration's runner-ups and no
-  match support (``refine.runner_ups=minority``, ``refine.match_support=0``), 78.2.
+  match support (``refine.runner_ups=minority``, ``refine.match_support=0``), 78.2; without the
+  dense mutual nearest neighbours registered alone (``refine.mutual_subsets=false``), 79.3.
 """
 
 from __future__ import annotations
@@ -42,4 +43,4 @@ def test_default_method_on_fixed_lmo_pairs(tmp_path: Path, lmo_s2_root: Path) ->
         dataset=lmo_s2_root, pairs=LMO_PAIRS, out=tmp_path / "run", method=DEFAULT_METHOD, progress=False,
     ))
     assert result["n_pairs"] == 40
-    assert result["AR"] >= 68.0, f"lmo-s2 regression pairs AR {result['AR']:.1f} < floor 68 (was 79.4)"
+    assert result["AR"] >= 68.0, f"lmo-s2 regression pairs AR {result['AR']:.1f} < floor 68 (was 79.7)"

@@ -11,7 +11,7 @@ from horyon.core.frame import Intrinsics, RGBDFrame
 from horyon.correspond.hybrid import concatenate_matches, recrop, sparse_matches_in_masks
 from horyon.errors import HoryonInputError
 from horyon.geometry.crop import SquareCrop
-from horyon.pipeline.lift import lift_pixel_matches
+from horyon.pipeline.lift import LiftedMatches, lift_pixel_matches, match_subsets
 from test_describe import textured
 
 S = 192
@@ -68,13 +68,45 @@ def test_concatenation_puts_dense_first_and_weights_the_sparse() -> None:
     assert np.array_equal(weighted.weights, [1, 1, 1, 4, 4])
 
 
+def test_concatenation_keeps_the_mutual_flags_and_marks_unknown_ones_false() -> None:
+    dense = CropMatches(np.zeros((3, 2)), np.ones((3, 2)), np.full(3, 0.9), mutual=np.array([True, False, True]))
+    flagged = CropMatches(np.zeros((2, 2)), np.ones((2, 2)), np.full(2, 0.5), mutual=np.ones(2, bool))
+    unknown = CropMatches(np.zeros((2, 2)), np.ones((2, 2)), np.full(2, 0.5))
+    assert np.array_equal(concatenate_matches(dense, flagged).mutual, [True, False, True, True, True])
+    assert np.array_equal(concatenate_matches(dense, unknown).mutual, [True, False, True, False, False])
+    assert concatenate_matches(unknown, unknown).mutual is None
+
+
+def _lifted(sources, mutual) -> LiftedMatches:
+    n = len(sources if sources is not None else mutual)
+    z = np.zeros((n, 3))
+    return LiftedMatches(np.zeros((n, 2), np.int64), np.zeros((n, 2), np.int64), z, z, np.ones(n), None,
+                         None if sources is None else np.asarray(sources), None if mutual is None else np.asarray(mutual, bool))
+
+
+def test_match_subsets_are_each_matcher_then_its_mutual_core() -> None:
+    sources = [0] * 6 + [1] * 3
+    mutual = [True, True, True, False, False, False] + [True] * 3  # the sparse matches are all mutual
+    dense, sparse = np.arange(9) < 6, np.arange(9) >= 6
+    subsets = match_subsets(_lifted(sources, mutual), min_matches=3)
+    assert [s.tolist() for s in subsets] == [dense.tolist(), sparse.tolist(), (np.arange(9) < 3).tolist()]
+    assert len(match_subsets(_lifted(sources, mutual), min_matches=3, mutual=False)) == 2
+    assert len(match_subsets(_lifted(sources, mutual), min_matches=4)) == 1  # 3 mutual dense pairs are too few
+    one = match_subsets(_lifted(None, [True, False, True, True]), min_matches=3)  # one matcher: its mutual core only
+    assert [s.tolist() for s in one] == [[True, False, True, True]]
+    unflagged = match_subsets(_lifted([0, 0, 1], None), min_matches=1)  # no flags: the matchers alone
+    assert [s.tolist() for s in unflagged] == [[True, True, False], [False, False, True]]
+
+
 def test_lifting_keeps_the_weights_of_the_pairs_with_depth() -> None:
     depth = np.ones((10, 10), np.float32)
     depth[0, 0] = 0.0  # no depth at pixel (0, 0) of the anchor
     frame = RGBDFrame(np.zeros((10, 10, 3), np.uint8), depth, Intrinsics(10, 10, 5, 5, 10, 10))
     pix = np.array([[0, 0], [1, 1], [2, 2]])
-    lifted = lift_pixel_matches(pix, pix, np.ones(3), frame, frame, weights=np.array([1.0, 2.0, 3.0]))
+    lifted = lift_pixel_matches(pix, pix, np.ones(3), frame, frame, weights=np.array([1.0, 2.0, 3.0]),
+                                mutual=np.array([True, True, False]))
     assert np.array_equal(lifted.weights, [2.0, 3.0]) and len(lifted.scores) == 2
+    assert np.array_equal(lifted.mutual, [True, False])
     assert lift_pixel_matches(pix, pix, np.ones(3), frame, frame).weights is None
 
 
@@ -100,6 +132,9 @@ def test_horyon_stage_adds_xfeat_matches_inside_the_hint_mask(tiny_checkpoint) -
     assert len(hybrid.scores) > n and np.array_equal(hybrid.uv_anchor[:n], dense.uv_anchor)
     assert (hybrid.uv_anchor[n:, 0] < S // 2 + 4 * S / 256 + 1).all()  # XFeat's 4 px dilation at 256²
     assert np.array_equal(hybrid.weights, np.r_[np.ones(n), np.full(len(hybrid.scores) - n, 3.0)])
+    # the dense matcher flags its mutual nearest neighbours (some, not all), XFeat's MNN matches are all mutual
+    assert dense.mutual.dtype == bool and len(dense.mutual) == n and 0 < dense.mutual.sum() < n
+    assert np.array_equal(hybrid.mutual, np.r_[dense.mutual, np.ones(len(hybrid.scores) - n, bool)])
 
 
 @pytest.mark.parametrize("bad", [{"sparse": "sift"}, {"sparse": "xfeat", "sparse_weight": 0.0}, {"sparse_crop_px": 8}])

@@ -42,6 +42,7 @@ def _two_sources(share: float = 1.0):
             k = int(n * share)
             m.uv_anchor, m.uv_query = np.r_[m.uv_anchor, m.uv_anchor[:k]], np.r_[m.uv_query, m.uv_query[:k]]
             m.scores, m.sources = np.r_[m.scores, m.scores[:k]], np.repeat([0, 1], [n, k])
+            m.mutual = np.r_[m.mutual, m.mutual[:k]]
             return m
 
     return TwoSources()
@@ -289,6 +290,51 @@ def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeyp
     assert np.array_equal(union_only.T_a2q_m, poses["all"]) and union_only.inliers.all()
     unrefined = estimate(["refine.method=none"])  # without the depth there is no fitness to choose by
     assert np.array_equal(unrefined.T_a2q_m, poses["all"]) and not unrefined.refined
+
+
+def test_a_matchers_mutual_matches_are_registered_alone_too(monkeypatch, demo_pair) -> None:
+    from horyon.pipeline import PoseEstimator
+    from horyon.registration import icp
+    from horyon.registration.result import RegistrationResult
+
+    poses = {"all": _pose([0, 0, 1], [0, 0, 0]), 0: _pose([0, 0, 2], [0, 0, 0]), 1: _pose([0, 0, 3], [0, 0, 0]),
+             "mutual": _pose([0, 0, 4], [0, 0, 0])}
+    fitness = {1: 0.5, 2: 0.4, 3: 0.6, 4: 0.9}  # by rotation angle: the mutual core's pose fits best
+    registered, core = [], []
+
+    def fake_register(self, lifted, subset, threshold_m, alternatives=True):
+        key = "all" if subset is None else int(lifted.sources[subset][0])
+        if subset is not None and key == 0 and subset.sum() < (lifted.sources == 0).sum():
+            key = "mutual"
+            assert lifted.mutual[subset].all() and (lifted.sources[subset] == 0).all()
+            assert subset.sum() == (lifted.mutual & (lifted.sources == 0)).sum()
+            core.append(np.flatnonzero(subset))
+        registered.append(key)
+        n = len(lifted.scores) if subset is None else int(subset.sum())
+        return RegistrationResult(poses[key], np.ones(n, bool), True, "", n, "sc2")
+
+    class PartlyMutual(type(_two_sources())):
+        def __call__(self, anchor, query, prompt):
+            m = super().__call__(anchor, query, prompt)
+            m.mutual = m.sources == 1  # source 0 (the "dense" matcher): only its first half is mutual
+            m.mutual[: int((m.sources == 0).sum()) // 2] = True
+            return m
+
+    monkeypatch.setattr(PoseEstimator, "_register", fake_register)
+    monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle(fitness))
+    frames, masks = demo_pair.frames, demo_pair.masks
+
+    def estimate(overrides: list[str]):
+        registered.clear()
+        estimator = PoseEstimator(pipeline_config("xfeat", "box", "oracle", overrides), correspondences=PartlyMutual())
+        return estimator(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
+
+    best = estimate([])
+    assert registered == ["all", 0, 1, "mutual"]  # source 1 is all mutual: no second registration of it
+    assert np.array_equal(best.T_a2q_m, poses["mutual"])
+    assert np.array_equal(np.flatnonzero(best.inliers), core[-1])  # its inliers, at their rows of all matches
+    without = estimate(["refine.mutual_subsets=false"])
+    assert registered == ["all", 0, 1] and np.array_equal(without.T_a2q_m, poses[1])
 
 
 def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(monkeypatch, demo_pair) -> None:

@@ -141,6 +141,17 @@ def test_no_valid_depth_and_too_few_matches_are_failures():
     assert not est.success and "too few matches" in est.reason and est.n_matches == len(MARKERS_A)
 
 
+def test_a_stage_whose_per_match_arrays_disagree_is_named():
+    class Ragged(MarkerMatches):
+        def __call__(self, anchor, query, prompt):
+            m = super().__call__(anchor, query, prompt)
+            m.mutual = np.ones(len(m.scores) + 1, bool)
+            return m
+
+    with pytest.raises(HoryonInputError, match="'markers': mutual has 8 rows for 7 matches"):
+        make_pipeline(Ragged(), mask="none").estimate(marker_frame(MARKERS_A), marker_frame(MARKERS_Q), "dots", *hints())
+
+
 def test_empty_oracle_mask_fails_cleanly_and_missing_hints_raise():
     fa, fq = marker_frame(MARKERS_A), marker_frame(MARKERS_Q)
     ha, hq = hints()

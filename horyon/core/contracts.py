@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Protocol
 import numpy as np
 
 from horyon.core.frame import RGBDFrame
+from horyon.errors import HoryonInputError
 
 if TYPE_CHECKING:
     from horyon.geometry.crop import SquareCrop
@@ -114,6 +115,16 @@ class CropMatches:
     mask_query: np.ndarray | None = None
     weights: np.ndarray | None = None  # (N,) ≥ 0 weight in the registration's least-squares fits, None = equal
     sources: np.ndarray | None = None  # (N,) int: which matcher found each match (0 dense, 1 sparse), None = one
+    mutual: np.ndarray | None = None  # (N,) bool: each view's point is the other's nearest neighbour, None = not known
+
+    def check_rows(self, stage: str) -> None:
+        """Raise :class:`~horyon.errors.HoryonInputError` naming ``stage`` when a per-match array
+        does not hold one row per score."""
+        n = len(self.scores)
+        for name in ("uv_anchor", "uv_query", "weights", "sources", "mutual"):
+            value = getattr(self, name)
+            if value is not None and len(value) != n:
+                raise HoryonInputError(f"correspondences {stage!r}: {name} has {len(value)} rows for {n} matches")
 
 
 class Correspondences(Protocol):

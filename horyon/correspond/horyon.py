@@ -98,6 +98,7 @@ class HoryonCorrespondences:
             scores=(1.0 - m.distance).cpu().numpy().astype(np.float64),
             mask_anchor=resample_mask_nearest(predicted[0], size_a, size_a),
             mask_query=resample_mask_nearest(predicted[1], size_q, size_q),
+            mutual=m.mutual.cpu().numpy(),
         )
         if self.sparse is None:
             return dense

@@ -34,8 +34,10 @@ def recrop(view: CropView, mask: np.ndarray | None, crop_px: int) -> CropView:
 
 def concatenate_matches(dense: CropMatches, sparse: CropMatches, sparse_weight: float = 1.0) -> CropMatches:
     """The dense matches followed by the sparse ones (same crop coordinates); masks from ``dense``.
-    Registration weights: 1 for each dense match, ``sparse_weight`` for each sparse one; sources 0 and 1."""
+    Registration weights: 1 for each dense match, ``sparse_weight`` for each sparse one; sources 0 and 1;
+    mutual-nearest-neighbour flags where either stage gives them (False where a stage does not)."""
     weights = np.concatenate([np.ones(len(dense.scores)), np.full(len(sparse.scores), float(sparse_weight))])
+    flags = [m.mutual if m.mutual is not None else np.zeros(len(m.scores), dtype=bool) for m in (dense, sparse)]
     return CropMatches(
         uv_anchor=np.concatenate([dense.uv_anchor, sparse.uv_anchor]).astype(np.float64),
         uv_query=np.concatenate([dense.uv_query, sparse.uv_query]).astype(np.float64),
@@ -44,6 +46,7 @@ def concatenate_matches(dense: CropMatches, sparse: CropMatches, sparse_weight: 
         mask_query=dense.mask_query,
         weights=None if sparse_weight == 1.0 else weights,
         sources=np.repeat(np.array([0, 1], dtype=np.int64), [len(dense.scores), len(sparse.scores)]),
+        mutual=None if dense.mutual is None and sparse.mutual is None else np.concatenate(flags).astype(bool),
     )
 
 
@@ -65,4 +68,5 @@ def sparse_matches_in_masks(
         uv_anchor=np.asarray(m.uv_anchor, np.float64).reshape(-1, 2) * sa,
         uv_query=np.asarray(m.uv_query, np.float64).reshape(-1, 2) * sq,
         scores=np.asarray(m.scores, np.float64).reshape(-1),
+        mutual=m.mutual,
     )

@@ -72,8 +72,8 @@ class XFeatCorrespondences:
             uv_q, d_q, s_q = uv_q[kq], d_q[torch.from_numpy(kq)], s_q[torch.from_numpy(kq)]
         if self.matcher == "mnn":
             ia, iq, score = mutual_nearest_matches(d_a, d_q, self.min_cossim)
-        else:
-            ia, iq, score = self._lighterglue(uv_a, d_a, anchor.rgb.shape, uv_q, d_q, query.rgb.shape)
+            return CropMatches(uv_anchor=uv_a[ia], uv_query=uv_q[iq], scores=score, mutual=np.ones(len(ia), dtype=bool))
+        ia, iq, score = self._lighterglue(uv_a, d_a, anchor.rgb.shape, uv_q, d_q, query.rgb.shape)
         return CropMatches(uv_anchor=uv_a[ia], uv_query=uv_q[iq], scores=score)
 
     def _lighterglue(self, uv_a, d_a, shape_a, uv_q, d_q, shape_q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -39,9 +39,10 @@ def match_dense_features(
     ``both_directions`` every masked query pixel also takes its nearest masked anchor pixel (the
     same products give it; a mutual pair is listed once). Pairs with d = ½(1 − cos) > ``mu_t``
     are rejected. When more than ``max_matches`` remain (None: no cap), mutual nearest neighbours
-    go first and each group is ordered by distance: a mutual pair is far less often an outlier, and
-    the registration (spectral consistency) needs a clean inlier core more than it needs many
-    one-sided pairs; the lowest distance breaks ties because it ranks the reliability of the rest.
+    go first and each group is ordered by distance: a mutual pair is more often right (the shipped
+    head on 40 lmo-s2 pairs: 8.7 % within 1 cm against 6.4 % of the one-sided ones), and the lowest
+    distance breaks ties because it ranks the reliability of the rest. ``mutual`` marks those pairs
+    for the pipeline, which also registers them alone (docs/REGISTRATION.md).
     """
     fa = features_a.flatten(1).T  # (h·w, D)
     fq = features_q.flatten(1).T

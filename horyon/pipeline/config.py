@@ -15,7 +15,7 @@ key                    meaning
 ``crop.*``             ``size_px`` (None: the stage's native size), ``margin``, ``border``
 ``registration.*``     ``method``, ``inlier_threshold_m``, ``min_inliers``, ``seed``, its options
 ``refine.*``           ``method`` (``icp``, ``none``), which poses are compared (``per_source``,
-                       ``runner_ups``) and how (``free_space``, ``match_support``), its options (``voxel_m``, ...)
+                       ``mutual_subsets``, ``runner_ups``) and how (``free_space``, ``match_support``), its options (``voxel_m``, ...)
 ``min_matches``        fewer lifted matches than this is a failure ("too few matches")
 ``device``             torch device of every network stage
 =====================  ==========================================================================
@@ -133,6 +133,11 @@ class RefineConfig(MethodOptions):
             refined and compared the same way: "union" (the union registration's), "minority" (also
             those of each matcher holding less than half of the matches: Horyon-lite's XFeat† matches)
             or "all" (every registration's; with ``match_support`` it scores best, docs/REGISTRATION.md).
+        mutual_subsets: with ``per_source``, also register each matcher's mutual nearest
+            neighbours on their own where only some of its matches are (Horyon-lite's dense
+            matches; :func:`~horyon.pipeline.lift.match_subsets`), and refine and compare those
+            poses the same way: hypotheses that the full match set, four fifths one-sided pairs,
+            does not rank first (docs/REGISTRATION.md, "Mutual nearest neighbours registered alone").
         free_space: compare the refined poses by ICP fitness minus their free-space violations:
             the share of each view's object points that the pose puts in front of the other view's
             measured depth by more than the inlier threshold, both directions
@@ -152,6 +157,7 @@ class RefineConfig(MethodOptions):
 
     method: str = "icp"
     per_source: bool = True
+    mutual_subsets: bool = True
     runner_ups: str = "all"
     free_space: bool = True
     match_support: float = 0.5

@@ -22,6 +22,7 @@ class LiftedMatches:
     scores: np.ndarray  # (M,)
     weights: np.ndarray | None = None  # (M,) registration weights, None = equal
     sources: np.ndarray | None = None  # (M,) int matcher of each match, None = one matcher
+    mutual: np.ndarray | None = None  # (M,) bool mutual nearest neighbours of their matcher, None = not known
 
 
 def crop_uv_to_full_pixels(crop: SquareCrop, uv_crop: np.ndarray) -> np.ndarray:
@@ -67,9 +68,10 @@ def lift_pixel_matches(
     query: RGBDFrame,
     weights: np.ndarray | None = None,
     sources: np.ndarray | None = None,
+    mutual: np.ndarray | None = None,
 ) -> LiftedMatches:
     """Back-project matched full-image pixels with each frame's depth and K; drop pairs without valid
-    depth (``scores`` and the optional ``weights`` and ``sources`` follow their rows)."""
+    depth (``scores`` and the optional ``weights``, ``sources`` and ``mutual`` follow their rows)."""
     pa, ka = backproject_pixels(pixels_anchor, anchor.depth_m, anchor.intrinsics.K)
     pq, kq = backproject_pixels(pixels_query, query.depth_m, query.intrinsics.K)
     both = ka & kq
@@ -82,7 +84,27 @@ def lift_pixel_matches(
         scores=np.asarray(scores)[both],
         weights=None if weights is None else np.asarray(weights, dtype=np.float64)[both],
         sources=None if sources is None else np.asarray(sources, dtype=np.int64)[both],
+        mutual=None if mutual is None else np.asarray(mutual, dtype=bool)[both],
     )
+
+
+def match_subsets(lifted: LiftedMatches, min_matches: int, mutual: bool = True) -> list[np.ndarray]:
+    """(M,) bool subsets of the matches that the pipeline registers on their own besides all of
+    them: each matcher's matches when there are several matchers, then, with ``mutual``, each
+    matcher's mutual nearest neighbours where only some of its matches are (Horyon-lite's dense
+    matches: about a fifth of them, a little more often right than the one-sided ones and
+    outnumbered by them, so a registration of those alone offers hypotheses the full set does not
+    rank first). Subsets with fewer than ``min_matches`` matches, or equal to the set they come
+    from, are left out."""
+    n = len(lifted.scores)
+    groups = [np.ones(n, dtype=bool)] if lifted.sources is None else [lifted.sources == s for s in np.unique(lifted.sources)]
+    subsets = [g for g in groups if min_matches <= int(g.sum()) < n]
+    if mutual and lifted.mutual is not None:
+        for group in groups:
+            core = group & lifted.mutual
+            if min_matches <= int(core.sum()) < int(group.sum()):
+                subsets.append(core)
+    return subsets
 
 
 def object_extent_m(points_m: np.ndarray, low: float = 5.0, high: float = 95.0) -> float:

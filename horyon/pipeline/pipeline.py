@@ -20,7 +20,9 @@ from horyon.geometry.camera import backproject_depth_map
 from horyon.geometry.crop import SquareCrop, box_from_mask, square_crop_from_box
 from horyon.geometry.pose import invert_pose
 from horyon.pipeline.config import DEFAULT_CROP_SIZE_PX, PipelineConfig
-from horyon.pipeline.lift import crop_mask_to_full, crop_uv_to_full_pixels, in_mask, lift_pixel_matches, object_extent_m
+from horyon.pipeline.lift import (
+    crop_mask_to_full, crop_uv_to_full_pixels, in_mask, lift_pixel_matches, match_subsets, object_extent_m,
+)
 from horyon.pipeline.registry import AUTO, make_correspondences, make_localiser
 from horyon.core.frame import RGBDFrame
 
@@ -257,6 +259,7 @@ class PoseEstimator:
 
         with _timed(timings, "correspond"):
             cm = self.correspondences(view_a, view_q, prompt)
+            cm.check_rows(getattr(self.correspondences, "name", type(self.correspondences).__name__))
 
         with _timed(timings, "lift"):
             pred_a = None if cm.mask_anchor is None else crop_mask_to_full(view_a.crop, cm.mask_anchor, anchor.depth_m.shape)
@@ -271,7 +274,8 @@ class PoseEstimator:
             n_in_mask = int(keep.sum())
             weights = None if cm.weights is None else np.asarray(cm.weights, dtype=np.float64)[keep]
             sources = None if cm.sources is None else np.asarray(cm.sources)[keep]
-            lifted = lift_pixel_matches(pix_a[keep], pix_q[keep], np.asarray(cm.scores)[keep], anchor, query, weights, sources)
+            mutual = None if cm.mutual is None else np.asarray(cm.mutual, dtype=bool)[keep]
+            lifted = lift_pixel_matches(pix_a[keep], pix_q[keep], np.asarray(cm.scores)[keep], anchor, query, weights, sources, mutual)
         n = len(lifted.scores)
         matches = dict(matches_anchor_uv=lifted.pixels_anchor, matches_query_uv=lifted.pixels_query, n_matches=n)
         if n < cfg.min_matches:
@@ -301,11 +305,8 @@ class PoseEstimator:
                 points = [backproject_depth_map(f.depth_m, f.intrinsics.K, m)[0] for f, m in zip((anchor, query), surface)]
                 clouds = object_clouds(*points, cfg.refine.options)
         subsets: list[np.ndarray | None] = [None]  # None: all matches
-        if clouds is not None and cfg.refine.per_source and lifted.sources is not None:
-            for source in np.unique(lifted.sources):
-                subset = lifted.sources == source
-                if cfg.min_matches <= int(subset.sum()) < n:
-                    subsets.append(subset)
+        if clouds is not None and cfg.refine.per_source:
+            subsets += match_subsets(lifted, cfg.min_matches, cfg.refine.mutual_subsets)
         union, best = None, None  # best: (registration hypothesis, its subset, refined pose, accepted, score)
         reuse = _RefinedStarts(points[0] if clouds is not None else None, cfg.refine.reuse_within * threshold_m)
         for subset in subsets:
