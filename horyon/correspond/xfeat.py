@@ -72,9 +72,11 @@ class XFeatCorrespondences:
             uv_q, d_q, s_q = uv_q[kq], d_q[torch.from_numpy(kq)], s_q[torch.from_numpy(kq)]
         if self.matcher == "mnn":
             ia, iq, score = mutual_nearest_matches(d_a, d_q, self.min_cossim)
-            return CropMatches(uv_anchor=uv_a[ia], uv_query=uv_q[iq], scores=score, mutual=np.ones(len(ia), dtype=bool))
-        ia, iq, score = self._lighterglue(uv_a, d_a, anchor.rgb.shape, uv_q, d_q, query.rgb.shape)
-        return CropMatches(uv_anchor=uv_a[ia], uv_query=uv_q[iq], scores=score)
+            mutual = np.ones(len(ia), dtype=bool)
+        else:  # LighterGlue's matches are not nearest neighbours
+            ia, iq, score = self._lighterglue(uv_a, d_a, anchor.rgb.shape, uv_q, d_q, query.rgb.shape)
+            mutual = None
+        return CropMatches(uv_anchor=uv_a[ia], uv_query=uv_q[iq], scores=score, mutual=mutual)
 
     def _lighterglue(self, uv_a, d_a, shape_a, uv_q, d_q, shape_q) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         if len(uv_a) == 0 or len(uv_q) == 0:
