@@ -128,6 +128,41 @@ def test_batched_refine_matches_each_hypothesis_alone(robust: bool) -> None:
     assert torch.equal(R[2], R0[2])  # no inliers: left as it was
 
 
+def test_residuals_and_inlier_counts_follow_their_formula() -> None:
+    """The column-layout products give ‖R a + t − q‖ and its counts below the threshold, batched
+    or for one hypothesis, in the points' dtype."""
+    from horyon.registration.kabsch import count_inliers, residuals_m
+
+    rng = np.random.default_rng(11)
+    a = torch.as_tensor(_object_points(rng, 300))
+    q = a + torch.as_tensor(rng.normal(scale=0.004, size=(300, 3)))
+    R = torch.as_tensor(Rotation.from_rotvec(rng.normal(scale=0.02, size=(7, 3))).as_matrix())
+    t = torch.as_tensor(rng.normal(scale=0.003, size=(7, 3)))
+    direct = torch.linalg.vector_norm(torch.einsum("kij,nj->kni", R, a) + t[:, None, :] - q[None], dim=-1)
+    torch.testing.assert_close(residuals_m(R, t, a, q), direct, rtol=0, atol=1e-12)
+    torch.testing.assert_close(residuals_m(R[3], t[3], a, q), direct[3], rtol=0, atol=1e-12)
+    expected = (direct < 0.006).sum(1)
+    assert torch.equal(count_inliers(R, t, a, q, 0.006), expected)
+    assert torch.equal(count_inliers(R, t, a, q, 0.006, chunk=2), expected)  # chunks change nothing
+    counts32 = count_inliers(R, t, a.float(), q.float(), 0.006)
+    assert counts32.dtype == torch.long and (counts32 - expected).abs().max() <= 1  # float32: a point at the edge may flip
+
+
+def test_refine_keeps_full_precision_far_from_the_origin() -> None:
+    """The weighted moments are taken about the clouds' own centres: noise-free correspondences
+    2.5 m from the camera give back their pose to 1e-13 (moments about the origin: 3e-11)."""
+    from horyon.registration.kabsch import refine
+
+    rng = np.random.default_rng(12)
+    T = make_pose(Rotation.from_rotvec([0.4, -0.1, 0.2]).as_matrix(), np.array([0.3, -0.2, 2.0]))
+    a = torch.as_tensor(rng.uniform(-0.05, 0.05, size=(500, 3)) + [1.5, 1.0, 2.5])
+    q = torch.as_tensor(_apply(T, a.numpy()))
+    start_R = torch.as_tensor(Rotation.from_rotvec([0.41, -0.1, 0.2]).as_matrix())
+    R, t = refine(start_R, torch.as_tensor(T[:3, 3]), a, q, 0.05, iterations=5)
+    np.testing.assert_allclose(R.numpy(), T[:3, :3], rtol=0, atol=1e-13)
+    np.testing.assert_allclose(t.numpy(), T[:3, 3], rtol=0, atol=1e-13)
+
+
 def test_torch_float32_input_and_determinism() -> None:
     data = make_object_correspondences(500, 0.7, 0.001, np.random.default_rng(5))
     a32 = torch.as_tensor(data.points_a, dtype=torch.float32)

@@ -20,9 +20,10 @@ matchers (``refine.per_source``); :func:`object_clouds` builds the clouds once f
 Open3D downsamples the clouds and estimates the normals; the ICP itself (:func:`point_to_plane_icp`)
 is Open3D's algorithm written out, so that a run repeats bit for bit. Cost: one KD-tree of the
 query cloud per pair (scipy), then per iteration one nearest-neighbour query of the anchor points
-(≈ 1.2 ms for a few thousand, one thread: nearly all of the time) and a 6×6 solve. On lmo-s2 a
-refinement takes ≈ 13 ms (8 iterations on average), twice what Open3D's ICP took on two threads;
-the pipeline refines about 8 poses per pair (docs/REGISTRATION.md).
+(nearly all of the time: 2.2–2.6 ms for lmo-s2's median 2,600 points on one thread of this CPU;
+a second scipy worker made the pipeline slower, its thread competing with torch's) and a 6×6
+solve. On lmo-s2 a refinement runs 6.7 iterations on average, and the pipeline refines about 11
+poses per pair (docs/REGISTRATION.md).
 """
 
 from __future__ import annotations

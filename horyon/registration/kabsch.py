@@ -24,22 +24,32 @@ def weighted_kabsch(points_a: torch.Tensor, points_q: torch.Tensor, weights: tor
     mu_q = (w[..., None] * points_q).sum(-2)
     a = points_a - mu_a[..., None, :]
     q = points_q - mu_q[..., None, :]
-    H = (a * w[..., None]).transpose(-1, -2) @ q  # (..., 3, 3) = Σ w a qᵀ
+    R = rotation_from_covariance((a * w[..., None]).transpose(-1, -2) @ q)  # H = Σ w a qᵀ
+    t = mu_q - (R @ mu_a[..., None])[..., 0]
+    return R, t
+
+
+def rotation_from_covariance(H: torch.Tensor) -> torch.Tensor:
+    """The rotation (det = +1) R maximising ``tr(R H)`` for (..., 3, 3) cross-covariances
+    ``H = Σ w (a − μ_a)(q − μ_q)ᵀ``: ``V diag(1, 1, d) Uᵀ`` from ``H = U S Vᵀ``, d = sign det(V Uᵀ)."""
     U, _, Vh = torch.linalg.svd(H)
     V = Vh.transpose(-1, -2)
     d = torch.sign(torch.linalg.det(V @ U.transpose(-1, -2)))
     d = torch.where(d == 0, torch.ones_like(d), d)
     D = torch.ones(H.shape[:-1], dtype=H.dtype, device=H.device)
     D = torch.cat([D[..., :2], d[..., None]], dim=-1)
-    R = (V * D[..., None, :]) @ U.transpose(-1, -2)
-    t = mu_q - (R @ mu_a[..., None])[..., 0]
-    return R, t
+    return (V * D[..., None, :]) @ U.transpose(-1, -2)
 
 
 def residuals_m(R: torch.Tensor, t: torch.Tensor, points_a: torch.Tensor, points_q: torch.Tensor) -> torch.Tensor:
     """‖R a + t − q‖ for hypotheses (K, 3, 3), (K, 3) over points (N, 3) → (K, N); unbatched R gives (N,)."""
-    moved = points_a @ R.transpose(-1, -2) + t[..., None, :]
-    return torch.linalg.vector_norm(moved - points_q, dim=-1)
+    return torch.linalg.vector_norm(_moved_minus_target(R, t, points_a.T, points_q.T), dim=-2)
+
+
+def _moved_minus_target(R: torch.Tensor, t: torch.Tensor, a_cols: torch.Tensor, q_cols: torch.Tensor) -> torch.Tensor:
+    """``R a + t − q`` as (…, 3, N) for points given as (3, N) columns: with the coordinates in rows
+    the product is one matrix multiply per hypothesis, several times faster on the CPU than (K, N, 3)."""
+    return (R @ a_cols).add_(t[..., None]).sub_(q_cols)
 
 
 def to_pose(R: torch.Tensor, t: torch.Tensor) -> "torch.Tensor":
@@ -60,11 +70,12 @@ def count_inliers(R: torch.Tensor, t: torch.Tensor, points_a: torch.Tensor, poin
     chunk = chunk or max(1, (1 << 20) // max(n, 1))
     R = R.to(points_a.dtype)
     t = t.to(points_a.dtype)
+    a_cols, q_cols = points_a.T.contiguous(), points_q.T.contiguous()
     thr2 = threshold_m**2
-    counts = []
-    for i in range(0, R.shape[0], chunk):
-        moved = torch.baddbmm(t[i : i + chunk, None, :], points_a.expand(len(R[i : i + chunk]), -1, -1), R[i : i + chunk].transpose(1, 2))
-        counts.append(((moved - points_q).square_().sum(-1) < thr2).sum(-1))
+    counts = [
+        (_moved_minus_target(R[i : i + chunk], t[i : i + chunk], a_cols, q_cols).square_().sum(1) < thr2).sum(-1)
+        for i in range(0, R.shape[0], chunk)
+    ]
     return torch.cat(counts) if counts else torch.zeros(0, dtype=torch.long, device=points_a.device)
 
 
@@ -112,32 +123,44 @@ def refine(
     (iteratively reweighted least squares, Cauchy-like), plain ``w_i`` otherwise. A hypothesis
     stops when its inlier set no longer changes, and keeps its current fit when fewer than 3
     inliers remain or the new fit is not finite. All K are refined together, each as if alone.
+
+    Cost: every iteration is two matrix products over the N points, one for the residuals and one
+    for the weighted moments (means and ``Σ w a qᵀ`` of both clouds, centred on their means once,
+    so the covariance keeps float64 precision), then a 3×3 SVD per hypothesis.
     """
     single = R.dim() == 2
     R, t = R.reshape(-1, 3, 3).clone(), t.reshape(-1, 3).clone()  # written in place below; the caller's stay
+    a_cols, q_cols = points_a.T.contiguous(), points_q.T.contiguous()
+    centre_a, centre_q = points_a.mean(0), points_q.mean(0)
+    a, q = points_a - centre_a, points_q - centre_q
+    moments = torch.cat([(a[:, :, None] * q[:, None, :]).reshape(-1, 9), a, q], dim=1)  # (N, 15): a qᵀ, a, q
+    thr2 = threshold_m * threshold_m
     active = torch.ones(len(R), dtype=torch.bool, device=R.device)
     previous = torch.zeros((len(R), points_a.shape[0]), dtype=torch.bool, device=R.device)
     for step in range(iterations):
         idx = torch.nonzero(active).squeeze(1)
         if len(idx) == 0:
             break
-        r = residuals_m(R[idx], t[idx], points_a, points_q)  # (k, N)
-        inl = r < threshold_m
+        r2 = _moved_minus_target(R[idx], t[idx], a_cols, q_cols).square_().sum(1)  # (k, N) squared residuals
+        inl = r2 < thr2
         stop = inl.sum(1) < 3
         if step > 0:
             stop |= (inl == previous[idx]).all(1)
         previous[idx] = inl
         w = inl.to(points_a.dtype)
         if robust:
-            w = w / (1.0 + (r / threshold_m) ** 2)
+            w = w / (1.0 + r2 / thr2)
         if weights is not None:
             w = w * weights
-        stop |= w.sum(1) <= 0
-        fit, w = idx[~stop], w[~stop]
+        total = w.sum(1)
+        stop |= total <= 0
+        fit, m = idx[~stop], (w[~stop] / total[~stop, None]) @ moments
         active[idx[stop]] = False
         if len(fit) == 0:
             break
-        R_new, t_new = weighted_kabsch(points_a, points_q, w)
+        mu_a, mu_q = m[:, 9:12], m[:, 12:]
+        R_new = rotation_from_covariance(m[:, :9].reshape(-1, 3, 3) - mu_a[:, :, None] * mu_q[:, None, :])
+        t_new = mu_q + centre_q - (R_new @ (mu_a + centre_a)[..., None])[..., 0]
         finite = torch.isfinite(R_new).flatten(1).all(1) & torch.isfinite(t_new).all(1)
         R[fit[finite]], t[fit[finite]] = R_new[finite], t_new[finite]
         active[fit[~finite]] = False
