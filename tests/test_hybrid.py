@@ -77,6 +77,24 @@ def test_concatenation_keeps_the_mutual_flags_and_marks_unknown_ones_false() -> 
     assert concatenate_matches(unknown, unknown).mutual is None
 
 
+def test_selecting_matches_keeps_every_per_match_array_aligned() -> None:
+    masks = np.ones((4, 4), bool), np.zeros((4, 4), bool)
+    both = concatenate_matches(
+        CropMatches(np.arange(6.0).reshape(3, 2), -np.arange(6.0).reshape(3, 2), np.array([0.9, 0.8, 0.7]), *masks,
+                    mutual=np.array([True, False, True])),
+        CropMatches(np.full((2, 2), 5.0), np.full((2, 2), 6.0), np.array([0.5, 0.6])), sparse_weight=4.0,
+    )
+    keep = np.array([False, True, True, False, True])
+    kept = both.select(keep)
+    assert np.array_equal(kept.uv_anchor, [[2, 3], [4, 5], [5, 5]]) and np.array_equal(kept.uv_query[:, 0], [-2, -4, 6])
+    assert np.array_equal(kept.scores, [0.8, 0.7, 0.6]) and np.array_equal(kept.weights, [1, 1, 4])
+    assert np.array_equal(kept.sources, [0, 0, 1]) and np.array_equal(kept.mutual, [False, True, False])
+    assert kept.mask_anchor is both.mask_anchor and kept.mask_query is both.mask_query
+    kept.check_rows("test")
+    plain = CropMatches(np.zeros((3, 2)), np.ones((3, 2)), np.array([0.1, 0.2, 0.3])).select(np.array([2, 0]))
+    assert np.array_equal(plain.scores, [0.3, 0.1]) and plain.weights is None and plain.sources is None and plain.mutual is None
+
+
 def _lifted(sources, mutual) -> LiftedMatches:
     n = len(sources if sources is not None else mutual)
     z = np.zeros((n, 3))

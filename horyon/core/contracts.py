@@ -9,6 +9,7 @@ Poses here are T_A→Q, 4×4 float64, translation in **metres** (depth is metres
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Protocol
 
@@ -117,14 +118,26 @@ class CropMatches:
     sources: np.ndarray | None = None  # (N,) int: which matcher found each match (0 dense, 1 sparse), None = one
     mutual: np.ndarray | None = None  # (N,) bool: each view's point is the other's nearest neighbour, None = not known
 
+    #: The per-match arrays: one row per match (the optional ones may be None).
+    ROWS = ("uv_anchor", "uv_query", "scores", "weights", "sources", "mutual")
+
     def check_rows(self, stage: str) -> None:
         """Raise :class:`~horyon.errors.HoryonInputError` naming ``stage`` when a per-match array
         does not hold one row per score."""
         n = len(self.scores)
-        for name in ("uv_anchor", "uv_query", "weights", "sources", "mutual"):
+        for name in self.ROWS:
             value = getattr(self, name)
             if value is not None and len(value) != n:
                 raise HoryonInputError(f"correspondences {stage!r}: {name} has {len(value)} rows for {n} matches")
+
+    def select(self, keep: np.ndarray) -> CropMatches:
+        """The matches at ``keep`` ((N,) bool or indices), every per-match array alike; the masks stay."""
+        return dataclasses.replace(self, **{name: select_rows(getattr(self, name), keep) for name in self.ROWS})
+
+
+def select_rows(values: np.ndarray | None, keep: np.ndarray, dtype: type | None = None) -> np.ndarray | None:
+    """``values[keep]`` as an array (of ``dtype`` when given); None, an optional array left out, stays None."""
+    return None if values is None else np.asarray(values, dtype=dtype)[keep]
 
 
 class Correspondences(Protocol):

@@ -6,6 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from horyon.core.contracts import select_rows
 from horyon.geometry.camera import backproject_pixels
 from horyon.geometry.crop import SquareCrop
 from horyon.core.frame import RGBDFrame
@@ -82,9 +83,9 @@ def lift_pixel_matches(
         points_anchor_m=pa[both[ka]],
         points_query_m=pq[both[kq]],
         scores=np.asarray(scores)[both],
-        weights=None if weights is None else np.asarray(weights, dtype=np.float64)[both],
-        sources=None if sources is None else np.asarray(sources, dtype=np.int64)[both],
-        mutual=None if mutual is None else np.asarray(mutual, dtype=bool)[both],
+        weights=select_rows(weights, both, np.float64),
+        sources=select_rows(sources, both, np.int64),
+        mutual=select_rows(mutual, both, bool),
     )
 
 

@@ -272,10 +272,8 @@ class PoseEstimator:
             pix_q = crop_uv_to_full_pixels(view_q.crop, cm.uv_query)
             keep = in_mask(filters[0], pix_a) & in_mask(filters[1], pix_q)
             n_in_mask = int(keep.sum())
-            weights = None if cm.weights is None else np.asarray(cm.weights, dtype=np.float64)[keep]
-            sources = None if cm.sources is None else np.asarray(cm.sources)[keep]
-            mutual = None if cm.mutual is None else np.asarray(cm.mutual, dtype=bool)[keep]
-            lifted = lift_pixel_matches(pix_a[keep], pix_q[keep], np.asarray(cm.scores)[keep], anchor, query, weights, sources, mutual)
+            kept = cm.select(keep)
+            lifted = lift_pixel_matches(pix_a[keep], pix_q[keep], kept.scores, anchor, query, kept.weights, kept.sources, kept.mutual)
         n = len(lifted.scores)
         matches = dict(matches_anchor_uv=lifted.pixels_anchor, matches_query_uv=lifted.pixels_query, n_matches=n)
         if n < cfg.min_matches:
