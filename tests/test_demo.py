@@ -24,7 +24,7 @@ def test_demo_runs_and_writes_pictures(tmp_path: Path, capsys) -> None:
     assert main(["demo", "--out", str(out)]) == 0
     text = capsys.readouterr().out
     assert f"method {DEFAULT_METHOD}" in text and "ground truth T_A→Q" in text
-    # the shipped pair is easy: a failure or a wrong pose (AR 0.723 when this was written; 0.867 before the ICP refinement) is a regression
+    # the shipped pair is easy: a failure or a wrong pose (AR 0.767 with two ICP stages, 0.723 with one; 0.867 before the ICP refinement) is a regression
     assert "the method failed" not in text and "rotation error" in text
     ar = float(re.search(r"pair AR (\d+\.\d+)", text).group(1))
     assert ar >= 0.6, f"demo pose is wrong: pair AR {ar:.3f} < 0.6"

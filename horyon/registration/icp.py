@@ -6,7 +6,8 @@ views holds thousands more points. Steps:
 1. both clouds (every masked pixel with depth, back-projected) on a ``voxel_m`` grid;
 2. normals of the query cloud from its ``normals_knn`` nearest neighbours;
 3. point-to-plane ICP from the given pose with the largest correspondence distance ``d`` (the
-   registration's inlier threshold; with ``stages`` > 1 then ``d/2``, …, coarse to fine);
+   registration's inlier threshold), then again from its result at ``d/2`` (``stages`` = 2, the
+   default; more stages go on halving): coarse to fine;
 4. the refined pose is kept only when its fitness (the share of anchor points with a query point
    within ``d``) is not below that of the pose it started from. On 146 lmo-s2 pairs (XFeat†
    poses, one stage) the refinements that kept their fitness raised the pairs' AR from 0.53 to
@@ -22,8 +23,8 @@ is Open3D's algorithm written out, so that a run repeats bit for bit. Cost: one 
 query cloud per pair (scipy), then per iteration one nearest-neighbour query of the anchor points
 (nearly all of the time: 2.2–2.6 ms for lmo-s2's median 2,600 points on one thread of this CPU;
 a second scipy worker made the pipeline slower, its thread competing with torch's) and a 6×6
-solve. On lmo-s2 a refinement runs 6.7 iterations on average, and the pipeline refines about 11
-poses per pair (docs/REGISTRATION.md).
+solve. On lmo-s2 a refinement makes about 13 such queries with the default two stages (8 with one),
+and the pipeline refines about 11 poses per pair (docs/REGISTRATION.md).
 """
 
 from __future__ import annotations
@@ -44,14 +45,15 @@ class IcpOptions:
         voxel_m: voxel side of the downsampled clouds, metres.
         normals_knn: neighbours used for each query normal.
         iterations: most ICP iterations per stage.
-        stages: correspondence distances ``d, d/2, …`` (1 = ``d`` only, the default).
+        stages: correspondence distances ``d, d/2, …`` (1 = ``d`` only; 2, the default, ends with
+            ``d/2``: docs/REGISTRATION.md, "Coarse to fine").
         min_points: fewer points than this in either cloud leaves the pose as it is.
     """
 
     voxel_m: float = 0.002
     normals_knn: int = 20
     iterations: int = 30
-    stages: int = 1
+    stages: int = 2
     min_points: int = 30
 
     def __post_init__(self) -> None:
