@@ -75,7 +75,8 @@ def test_icp_corrects_a_registration_error_of_millimetres() -> None:
 
 @pytest.mark.parametrize("stages", [1, 2])
 def test_the_reported_fitness_is_the_refined_poses_at_the_largest_distance(stages) -> None:
-    """One stage reuses the ICP's own score of its last pose; more stages score it again at ``d``."""
+    """One stage reuses the ICP's own score of its last pose; more stages score it at ``d`` from their
+    last query, which looks that far."""
     import open3d as o3d
 
     from horyon.registration.icp import object_clouds, refine_on_clouds
@@ -140,6 +141,28 @@ def test_a_refinement_repeats_bit_for_bit() -> None:
     for res in (*runs[1:], fresh):
         assert np.array_equal(res.T_a2q_m, runs[0].T_a2q_m) and res.fitness == runs[0].fitness
     assert mutual_fitness(clouds, runs[0].T_a2q_m, 0.006) == mutual_fitness(clouds, runs[0].T_a2q_m, 0.006)
+
+
+def test_a_farther_looking_query_changes_neither_the_pairs_nor_the_pose() -> None:
+    """The finer stages query as far as the first stage's distance: the same ICP, bit for bit, and
+    its last query gives the fit at either distance."""
+    from horyon.registration.icp import (
+        _point_to_plane_icp,
+        object_clouds,
+        point_to_plane_icp,
+        pose_fit,
+    )
+
+    a = _object_points()
+    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
+    q = a @ T_true[:3, :3].T + T_true[:3, 3] + np.random.default_rng(4).normal(0, 0.002, a.shape)
+    clouds = object_clouds(a, q, IcpOptions())
+    start = T_true @ _pose([2, 0, 0], [0.003, 0, 0])
+    T, _, fit = point_to_plane_icp(clouds, start, 0.003, 30)
+    T_far, _, fit_far, last = _point_to_plane_icp(clouds, start, 0.003, 30, query_bound_m=0.006)
+    assert np.array_equal(T, T_far) and fit.fitness == fit_far.fitness and fit.rmse_m == fit_far.rmse_m
+    at_d = pose_fit(clouds, T, 0.006)
+    assert last.fit(0.006).fitness == pytest.approx(at_d.fitness, abs=1e-12) and at_d.fitness > fit.fitness
 
 
 def test_fit_within_pairs_each_point_with_its_nearest_within_the_distance() -> None:

@@ -23,7 +23,7 @@ is Open3D's algorithm written out, so that a run repeats bit for bit. Cost: one 
 query cloud per pair (scipy), then per iteration one nearest-neighbour query of the anchor points
 (nearly all of the time: 2.2–2.6 ms for lmo-s2's median 2,600 points on one thread of this CPU;
 a second scipy worker made the pipeline slower, its thread competing with torch's) and a 6×6
-solve. On lmo-s2 a refinement makes about 13 such queries with the default two stages (8 with one),
+solve. On lmo-s2 a refinement makes about 12 such queries with the default two stages (8 with one),
 and the pipeline refines about 11 poses per pair (docs/REGISTRATION.md).
 """
 
@@ -145,12 +145,29 @@ def fit_within(tree, source_m: np.ndarray, max_distance_m: float) -> Fit:
     """Each source point (N, 3, metres, already in the target's frame) paired with its nearest
     point of ``tree`` when that lies within ``max_distance_m``. The same measure as Open3D's
     ``evaluate_registration``."""
-    dist, nearest = tree.query(source_m, k=1, distance_upper_bound=max_distance_m)
-    paired = np.flatnonzero(np.isfinite(dist))
-    if len(paired) == 0:
-        return Fit(0.0, 0.0, paired, paired)
-    rmse = float(np.sqrt(np.mean(dist[paired] ** 2)))
-    return Fit(len(paired) / len(source_m), rmse, paired, nearest[paired])
+    return _Nearest.query(tree, source_m, max_distance_m).fit(max_distance_m)
+
+
+@dataclass
+class _Nearest:
+    """One KD-tree query: each source point's distance (inf beyond ``bound_m``) and nearest row."""
+
+    distance_m: np.ndarray
+    nearest: np.ndarray
+    bound_m: float
+
+    @classmethod
+    def query(cls, tree, source_m: np.ndarray, bound_m: float) -> _Nearest:
+        dist, nearest = tree.query(source_m, k=1, distance_upper_bound=bound_m)
+        return cls(dist, nearest, bound_m)
+
+    def fit(self, max_distance_m: float) -> Fit:
+        """The :class:`Fit` within ``max_distance_m`` ≤ the query's bound (scipy's bound is strict too)."""
+        paired = np.flatnonzero(self.distance_m < max_distance_m)
+        if len(paired) == 0:
+            return Fit(0.0, 0.0, paired, paired)
+        rmse = float(np.sqrt(np.mean(self.distance_m[paired] ** 2)))
+        return Fit(len(paired) / len(self.distance_m), rmse, paired, self.nearest[paired])
 
 
 def _rotation_zyx(angles_rad: np.ndarray) -> np.ndarray:
@@ -195,18 +212,32 @@ def point_to_plane_icp(
     reductions return poses that differ by up to 1e-15 between identical runs, enough to flip
     near-tie choices between refined poses (docs/REGISTRATION.md). Returns the pose, the fit of
     the starting pose and the fit of the returned one."""
+    T, start, fit, _ = _point_to_plane_icp(clouds, T_a2q_m, max_distance_m, max_iterations, relative_fitness, relative_rmse_m)
+    return T, start, fit
+
+
+def _point_to_plane_icp(
+    clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float, max_iterations: int,
+    relative_fitness: float = 1e-6, relative_rmse_m: float = 1e-6, query_bound_m: float | None = None,
+) -> tuple[np.ndarray, Fit, Fit, _Nearest]:
+    """:func:`point_to_plane_icp` whose queries look as far as ``query_bound_m`` (≥ the distance
+    they pair within; the pairs and the poses are the same), so that the last query, returned
+    too, also gives the returned pose's fit at that larger distance without one more query."""
+    bound = max_distance_m if query_bound_m is None else max(query_bound_m, max_distance_m)
     T = np.asarray(T_a2q_m, dtype=np.float64).copy()
     tree, target, normals = clouds.tree("query"), clouds.query_m, clouds.query_normals
     moved = transform_points(T, clouds.anchor_m)
-    start = fit = fit_within(tree, moved, max_distance_m)
+    last = _Nearest.query(tree, moved, bound)
+    start = fit = last.fit(max_distance_m)
     for _ in range(int(max_iterations)):
         update = point_to_plane_step(moved[fit.source], target[fit.target], normals[fit.target])
         T = update @ T
         moved = transform_points(update, moved)
-        previous, fit = fit, fit_within(tree, moved, max_distance_m)
+        last = _Nearest.query(tree, moved, bound)
+        previous, fit = fit, last.fit(max_distance_m)
         if abs(previous.fitness - fit.fitness) < relative_fitness and abs(previous.rmse_m - fit.rmse_m) < relative_rmse_m:
             break
-    return T, start, fit
+    return T, start, fit, last
 
 
 def pose_fit(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float, backward: bool = False) -> Fit:
@@ -232,13 +263,13 @@ def refine_on_clouds(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: 
         return IcpResult(T0, 0.0, float("nan"), False, f"too few object points ({n_a} and {n_q})")
     T, start, end = point_to_plane_icp(clouds, T0, max_distance_m, int(opts.iterations))
     for stage in range(1, int(opts.stages)):
-        T, _, end = point_to_plane_icp(clouds, T, max_distance_m / 2**stage, int(opts.iterations))
+        # the finer stages' queries look as far as max_distance_m: their last one scores the pose there
+        T, _, _, last = _point_to_plane_icp(clouds, T, max_distance_m / 2**stage, int(opts.iterations), query_bound_m=max_distance_m)
+        end = last.fit(max_distance_m)
     keep = IcpResult(T0, start.fitness, start.rmse_m, False)
     if not np.isfinite(T).all():
         keep.reason = "ICP diverged"
         return keep
-    if int(opts.stages) > 1:  # one stage: the ICP's own result is already scored at max_distance_m
-        end = pose_fit(clouds, T, max_distance_m)
     if end.fitness < start.fitness:
         keep.reason = f"ICP lowered the fitness ({start.fitness:.3f} → {end.fitness:.3f})"
         return keep
