@@ -150,16 +150,15 @@ def fit_within(tree, source_m: np.ndarray, max_distance_m: float) -> Fit:
 
 @dataclass
 class _Nearest:
-    """One KD-tree query: each source point's distance (inf beyond ``bound_m``) and nearest row."""
+    """One KD-tree query: each source point's distance (inf beyond the query's bound) and nearest row."""
 
     distance_m: np.ndarray
     nearest: np.ndarray
-    bound_m: float
 
     @classmethod
     def query(cls, tree, source_m: np.ndarray, bound_m: float) -> _Nearest:
         dist, nearest = tree.query(source_m, k=1, distance_upper_bound=bound_m)
-        return cls(dist, nearest, bound_m)
+        return cls(dist, nearest)
 
     def fit(self, max_distance_m: float) -> Fit:
         """The :class:`Fit` within ``max_distance_m`` ≤ the query's bound (scipy's bound is strict too)."""
