@@ -39,6 +39,25 @@ def test_descriptors_name_each_region_s_colour():
         region_descriptors(rgb[:10], labels, 2, maps, 64)
 
 
+def test_per_label_sums_counted_in_one_pass_equal_each_label_s_own_mean():
+    from horyon.model.region_scorer import _per_label_cell_mean, _per_label_shares
+
+    rng = np.random.default_rng(0)
+    n, cells, classes = 5, 36, 12
+    labels = rng.integers(1, n + 1, 4000)
+    labels[labels == 4] = 1  # region 4 has no pixel: zeros, not NaN
+    cls, cell = rng.integers(0, classes, 4000), rng.integers(0, cells, 4000)
+    values = rng.normal(size=(cells, 7)).astype(np.float32)
+    shares, means = _per_label_shares(labels, cls, n, classes), _per_label_cell_mean(labels, cell, values, n)
+    for k in range(1, n + 1):
+        mine = labels == k
+        expect_shares = np.bincount(cls[mine], minlength=classes) / max(mine.sum(), 1)
+        expect_means = values[cell[mine]].astype(np.float64).mean(0) if mine.any() else np.zeros(7)
+        np.testing.assert_array_equal(shares[k - 1], expect_shares)
+        np.testing.assert_allclose(means[k - 1], expect_means, rtol=1e-12, atol=1e-12)
+    assert not shares[3].any() and not means[3].any()
+
+
 def test_colour_exposure_reads_the_colours_of_a_dark_image_brightened_and_leaves_the_cnn_columns():
     from horyon.synth.colors import exposure_gained
 

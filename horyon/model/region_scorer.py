@@ -103,6 +103,22 @@ def _per_label_mean(labels: np.ndarray, values: np.ndarray, n: int) -> np.ndarra
     return sums / count[:, None]
 
 
+def _per_label_shares(labels: np.ndarray, classes: np.ndarray, n: int, k: int) -> np.ndarray:
+    """(n, k) share of each class 0…k−1 among the pixels of each label 1…n: the mean of the
+    classes' one-hot rows, counted in one pass."""
+    counts = np.bincount(labels * k + classes, minlength=(n + 1) * k).reshape(n + 1, k)[1:].astype(np.float64)
+    return counts / np.maximum(counts.sum(1), 1.0)[:, None]
+
+
+def _per_label_cell_mean(labels: np.ndarray, cells: np.ndarray, cell_values: np.ndarray, n: int) -> np.ndarray:
+    """(n, C) mean over each label's pixels of the value of the cell each pixel lies in:
+    ``cells`` (N,) flat indices into ``cell_values`` (G, C). Pixels are counted per label and
+    cell, then the counts weight the cells' values (one (n, G) × (G, C) product)."""
+    g = len(cell_values)
+    counts = np.bincount(labels * g + cells, minlength=(n + 1) * g).reshape(n + 1, g)[1:].astype(np.float64)
+    return (counts @ cell_values.astype(np.float64)) / np.maximum(counts.sum(1), 1.0)[:, None]
+
+
 def geometry_columns(extents_m: np.ndarray) -> np.ndarray:
     """(n, 4) descriptor columns from :func:`~horyon.localise.depth_proposals.region_extents_m`:
     log(size / 100 mm) / 2, clipped at 1 mm."""
@@ -120,6 +136,8 @@ def region_descriptors(
     seen at ``image_size`` S (:func:`~horyon.geometry.crop.full_crop`), for each pooled stride;
     ``colour_rgb`` (H, W, 3) uint8, when given, the image the colour columns (names, RGB mean and
     spread) are read from instead of ``rgb``."""
+    from scipy.ndimage import find_objects
+
     H, W = labels.shape
     colour_rgb = rgb if colour_rgb is None else colour_rgb
     if rgb.shape[:2] != (H, W) or colour_rgb.shape[:2] != (H, W):
@@ -129,11 +147,10 @@ def region_descriptors(
     inside = lab > 0
     lab_in = lab[inside]
     pixels = colour_rgb.reshape(-1, 3)[inside]
-    names = np.eye(len(COLOUR_NAMES))[pixel_colour_names(pixels)]
     x = pixels.astype(np.float64) / 255.0
     mean = _per_label_mean(lab_in, x, n)
     std = np.sqrt(np.maximum(_per_label_mean(lab_in, x * x, n) - mean * mean, 0.0))
-    parts = [_per_label_mean(lab_in, names, n), mean - 0.5, std]
+    parts = [_per_label_shares(lab_in, pixel_colour_names(pixels), n, len(COLOUR_NAMES)), mean - 0.5, std]
     crop = full_crop((W, H), image_size)
     ys, xs = np.divmod(np.nonzero(inside)[0], W)
     uv = crop.full_to_crop(np.stack([xs + 0.5, ys + 0.5], 1))
@@ -141,17 +158,12 @@ def region_descriptors(
         fmap = cnn_maps[s].detach().float().cpu().numpy()
         g = fmap.shape[-1]
         cx, cy = (np.clip(uv // s, 0, g - 1).astype(np.int64)).T
-        parts.append(_per_label_mean(lab_in, fmap[:, cy, cx].T.astype(np.float64), n))
+        parts.append(_per_label_cell_mean(lab_in, cy * g + cx, fmap.reshape(len(fmap), -1).T, n))
     area = np.maximum(np.bincount(lab_in, minlength=n + 1)[1:], 1) / float(H * W)
-    rows, cols = np.nonzero(labels > 0)
-    lab_rc = labels[rows, cols]
-    extent = np.zeros((n, 2))
-    for axis, coord in enumerate((cols, rows)):
-        hi = np.full(n + 1, -1.0)
-        lo = np.full(n + 1, np.inf)
-        np.maximum.at(hi, lab_rc, coord)
-        np.minimum.at(lo, lab_rc, coord)
-        extent[:, axis] = np.maximum(hi[1:] - lo[1:] + 1, 1)
+    extent = np.ones((n, 2))  # (width, height) of each region's pixel box; 1 for a region without pixels
+    for i, box in enumerate(find_objects(labels, max_label=n)):
+        if box is not None:
+            extent[i] = box[1].stop - box[1].start, box[0].stop - box[0].start
     parts.append(np.stack([np.log(area) / 5.0, np.log(extent[:, 0] / extent[:, 1])], 1))
     return np.concatenate(parts, 1).astype(np.float32)
 
