@@ -165,6 +165,54 @@ def test_a_farther_looking_query_changes_neither_the_pairs_nor_the_pose() -> Non
     assert last.fit(0.006).fitness == pytest.approx(at_d.fitness, abs=1e-12) and at_d.fitness > fit.fitness
 
 
+def test_a_coarse_first_stage_refines_as_well_and_reports_the_full_cloud_s_fitness() -> None:
+    """``coarse_factor``: every stage but the last moves a coarser anchor cloud; the last stage
+    and every fitness use all the points."""
+    from horyon.registration.icp import object_clouds, pose_fit, refine_on_clouds
+
+    a = _object_points()
+    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
+    q = a @ T_true[:3, :3].T + T_true[:3, 3] + np.random.default_rng(1).normal(0, 0.002, a.shape)
+    start = T_true @ _pose([1, -0.5, 0.5], [0.004, -0.002, 0])
+
+    def error_mm(T: np.ndarray) -> float:  # mean displacement of the object points from the true pose
+        return float(np.linalg.norm(a @ (T[:3, :3] - T_true[:3, :3]).T + T[:3, 3] - T_true[:3, 3], axis=1).mean() * 1e3)
+
+    for seen in (q, q[a[:, 0] < 0.02]):  # the whole patch, and 70 % of it
+        full = object_clouds(a, seen, IcpOptions(coarse_factor=1))
+        coarse = object_clouds(a, seen, IcpOptions())  # the default: a grid twice as coarse
+        assert full.anchor_coarse_m is None and len(coarse.anchor_coarse_m) < 0.4 * len(coarse.anchor_m)
+        np.testing.assert_array_equal(coarse.anchor_m, full.anchor_m)
+        ref, fast = refine_on_clouds(full, start, 0.006), refine_on_clouds(coarse, start, 0.006)
+        assert ref.accepted and fast.accepted
+        assert error_mm(fast.T_a2q_m) < 0.2 * error_mm(start) and error_mm(fast.T_a2q_m) < error_mm(ref.T_a2q_m) + 1.5
+        assert fast.fitness == pytest.approx(pose_fit(coarse, fast.T_a2q_m, 0.006).fitness, abs=1e-12)
+    assert object_clouds(a, q, IcpOptions(stages=1)).anchor_coarse_m is None  # one stage: the last
+
+
+def test_a_last_stage_that_starts_where_one_already_ran_returns_its_result() -> None:
+    """``reuse_last_stage_m``: refinements whose first stages meet share the last stage's result;
+    starts farther apart, or other distances, run their own."""
+    from horyon.registration.icp import object_clouds, refine_on_clouds
+
+    a = _object_points()
+    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
+    q = a @ T_true[:3, :3].T + T_true[:3, 3] + np.random.default_rng(1).normal(0, 0.002, a.shape)
+    start = T_true @ _pose([1, -0.5, 0.5], [0.004, -0.002, 0])
+    nudged = _pose([0, 0, 0], [2e-7, 0, 0]) @ start
+    far = T_true @ _pose([-2, 1, 0], [-0.004, 0.003, 0])
+    shared = object_clouds(a, q, IcpOptions())  # the default: 10 µm
+    own = object_clouds(a, q, IcpOptions(reuse_last_stage_m=0))
+    first, again = refine_on_clouds(shared, start, 0.006), refine_on_clouds(shared, nudged, 0.006)
+    assert np.array_equal(first.T_a2q_m, again.T_a2q_m) and first.fitness == again.fitness
+    assert len(shared._last_stages) == 1
+    alone = refine_on_clouds(own, nudged, 0.006)
+    assert not own._last_stages and np.abs(alone.T_a2q_m - again.T_a2q_m).max() < 1e-6  # the same pose, to the start's nudge
+    refine_on_clouds(shared, far, 0.006)
+    refine_on_clouds(shared, start, 0.004)
+    assert len(shared._last_stages) == 3
+
+
 def test_fit_within_pairs_each_point_with_its_nearest_within_the_distance() -> None:
     from horyon.registration.icp import _kd_tree, fit_within
 
@@ -225,6 +273,10 @@ def test_options_are_checked_and_reachable_from_the_pipeline_config() -> None:
         IcpOptions(voxel_m=0.0)
     with pytest.raises(HoryonInputError, match="stages"):
         IcpOptions(stages=0)
+    with pytest.raises(HoryonInputError, match="reuse_last_stage_m"):
+        IcpOptions(reuse_last_stage_m=-1.0)
+    with pytest.raises(HoryonInputError, match="coarse_factor"):
+        IcpOptions(coarse_factor=0.5)
     cfg = pipeline_config(overrides=["refine.stages=3", "refine.voxel_m=0.004"])
     assert cfg.refine.method == "icp" and cfg.refine.options == IcpOptions(voxel_m=0.004, stages=3)
     assert pipeline_config(overrides=["refine.method=none"]).refine.options is None

@@ -35,6 +35,7 @@ import numpy as np
 
 from horyon.errors import HoryonInputError
 from horyon.geometry.camera import transform_points
+from horyon.registration.kabsch import probe_points
 
 
 @dataclass
@@ -47,6 +48,14 @@ class IcpOptions:
         iterations: most ICP iterations per stage.
         stages: correspondence distances ``d, d/2, …`` (1 = ``d`` only; 2, the default, ends with
             ``d/2``: docs/REGISTRATION.md, "Coarse to fine").
+        coarse_factor: every stage but the last moves the anchor points on a grid this many times
+            ``voxel_m`` (1: all stages move the same points). Each query costs in proportion to the
+            points it pairs, and a coarse pose needs fewer of them; the last stage and every fitness
+            use them all.
+        reuse_last_stage_m: a last stage (of two or more) that starts within this mean displacement
+            (metres, of 64 anchor points) of one already run on the same clouds returns that one's
+            pose (0: every refinement runs its own). Hypotheses that start apart often meet after the
+            first stage.
         min_points: fewer points than this in either cloud leaves the pose as it is.
     """
 
@@ -54,6 +63,8 @@ class IcpOptions:
     normals_knn: int = 20
     iterations: int = 30
     stages: int = 2
+    coarse_factor: float = 2.0
+    reuse_last_stage_m: float = 1e-5
     min_points: int = 30
 
     def __post_init__(self) -> None:
@@ -62,6 +73,10 @@ class IcpOptions:
         for name in ("normals_knn", "iterations", "stages", "min_points"):
             if int(getattr(self, name)) < 1:
                 raise HoryonInputError(f"refine.{name} must be at least 1, got {getattr(self, name)}")
+        if not (np.isfinite(self.reuse_last_stage_m) and self.reuse_last_stage_m >= 0):
+            raise HoryonInputError(f"refine.reuse_last_stage_m must be a distance ≥ 0 (metres), got {self.reuse_last_stage_m}")
+        if not (np.isfinite(self.coarse_factor) and self.coarse_factor >= 1):
+            raise HoryonInputError(f"refine.coarse_factor must be a number ≥ 1 (1: no coarse grid), got {self.coarse_factor}")
 
 
 #: Refinement methods and their options dataclasses (None: takes none).
@@ -103,9 +118,12 @@ class ObjectClouds:
     query_m: np.ndarray  # (M, 3)
     query_normals: np.ndarray  # (M, 3) unit normals (any sign); (0, 3) when the query has too few points
     options: IcpOptions
+    anchor_coarse_m: np.ndarray | None = None  # (N', 3) on the coarse grid (coarse_factor); None: no coarse stage
 
     def __post_init__(self) -> None:
         self._trees: dict[str, object] = {}
+        self._last_stages: list[tuple[np.ndarray, tuple, tuple]] = []  # (probes moved, distances, result): _last_stage
+        self._probes = probe_points(self.anchor_m)
 
     def tree(self, view: str):
         """The KD-tree (scipy ``cKDTree``) of ``"anchor"`` or ``"query"`` points, built on first use."""
@@ -126,7 +144,10 @@ def object_clouds(points_a_m: np.ndarray, points_q_m: np.ndarray, options: IcpOp
     if len(q.points) >= opts.min_points:
         q.estimate_normals(o3d.geometry.KDTreeSearchParamKNN(int(opts.normals_knn)))
         normals = np.asarray(q.normals, dtype=np.float64)
-    return ObjectClouds(np.asarray(a.points, dtype=np.float64), np.asarray(q.points, dtype=np.float64), normals, opts)
+    coarse = None
+    if opts.coarse_factor > 1 and opts.stages > 1:
+        coarse = np.asarray(a.voxel_down_sample(opts.coarse_factor * opts.voxel_m).points, dtype=np.float64)
+    return ObjectClouds(np.asarray(a.points, dtype=np.float64), np.asarray(q.points, dtype=np.float64), normals, opts, coarse)
 
 
 @dataclass
@@ -218,14 +239,16 @@ def point_to_plane_icp(
 def _point_to_plane_icp(
     clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float, max_iterations: int,
     relative_fitness: float = 1e-6, relative_rmse_m: float = 1e-6, query_bound_m: float | None = None,
+    source_m: np.ndarray | None = None,
 ) -> tuple[np.ndarray, Fit, Fit, _Nearest]:
     """:func:`point_to_plane_icp` whose queries look as far as ``query_bound_m`` (≥ the distance
     they pair within; the pairs and the poses are the same), so that the last query, returned
-    too, also gives the returned pose's fit at that larger distance without one more query."""
+    too, also gives the returned pose's fit at that larger distance without one more query.
+    ``source_m`` (N', 3) moves other anchor points than ``clouds.anchor_m`` (the coarse stages')."""
     bound = max_distance_m if query_bound_m is None else max(query_bound_m, max_distance_m)
     T = np.asarray(T_a2q_m, dtype=np.float64).copy()
     tree, target, normals = clouds.tree("query"), clouds.query_m, clouds.query_normals
-    moved = transform_points(T, clouds.anchor_m)
+    moved = transform_points(T, clouds.anchor_m if source_m is None else source_m)
     last = _Nearest.query(tree, moved, bound)
     start = fit = last.fit(max_distance_m)
     for _ in range(int(max_iterations)):
@@ -237,6 +260,25 @@ def _point_to_plane_icp(
         if abs(previous.fitness - fit.fitness) < relative_fitness and abs(previous.rmse_m - fit.rmse_m) < relative_rmse_m:
             break
     return T, start, fit, last
+
+
+def _last_stage(
+    clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float, max_iterations: int, query_bound_m: float,
+) -> tuple[np.ndarray, Fit, Fit, _Nearest]:
+    """The last ICP stage (:func:`_point_to_plane_icp`) from ``T_a2q_m``. With the options'
+    ``reuse_last_stage_m`` > 0, a start that moves the clouds' probe points (64 anchor points) by less than that on
+    average from a last stage already run on these clouds (at the same distances) returns its result."""
+    within = clouds.options.reuse_last_stage_m
+    moved = transform_points(np.asarray(T_a2q_m, dtype=np.float64), clouds._probes)
+    key = (max_distance_m, query_bound_m)
+    if within > 0:
+        for probes, known_key, result in clouds._last_stages:
+            if known_key == key and np.linalg.norm(probes - moved, axis=1).mean() < within:
+                return result
+    result = _point_to_plane_icp(clouds, T_a2q_m, max_distance_m, max_iterations, query_bound_m=query_bound_m)
+    if within > 0:
+        clouds._last_stages.append((moved, key, result))
+    return result
 
 
 def pose_fit(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float, backward: bool = False) -> Fit:
@@ -260,10 +302,19 @@ def refine_on_clouds(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: 
     n_a, n_q = len(clouds.anchor_m), len(clouds.query_m)
     if min(n_a, n_q) < opts.min_points:
         return IcpResult(T0, 0.0, float("nan"), False, f"too few object points ({n_a} and {n_q})")
-    T, start, end = point_to_plane_icp(clouds, T0, max_distance_m, int(opts.iterations))
-    for stage in range(1, int(opts.stages)):
+    stages, iterations = int(opts.stages), int(opts.iterations)
+    coarse = clouds.anchor_coarse_m
+    if coarse is not None and len(coarse) >= opts.min_points:
+        start, T, first = pose_fit(clouds, T0, max_distance_m), T0, stages - 1  # the fitness of all the points
+        for stage in range(stages - 1):
+            T = _point_to_plane_icp(clouds, T, max_distance_m / 2**stage, iterations, source_m=coarse)[0]
+    else:
+        T, start, end = point_to_plane_icp(clouds, T0, max_distance_m, iterations)
+        first = 1
+    for stage in range(first, stages):
         # the finer stages' queries look as far as max_distance_m: their last one scores the pose there
-        T, _, _, last = _point_to_plane_icp(clouds, T, max_distance_m / 2**stage, int(opts.iterations), query_bound_m=max_distance_m)
+        fine = _last_stage if stage == stages - 1 else _point_to_plane_icp
+        T, _, _, last = fine(clouds, T, max_distance_m / 2**stage, iterations, query_bound_m=max_distance_m)
         end = last.fit(max_distance_m)
     keep = IcpResult(T0, start.fitness, start.rmse_m, False)
     if not np.isfinite(T).all():
