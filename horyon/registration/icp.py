@@ -7,7 +7,9 @@ views holds thousands more points. Steps:
 2. normals of the query cloud from its ``normals_knn`` nearest neighbours;
 3. point-to-plane ICP from the given pose with the largest correspondence distance ``d`` (the
    registration's inlier threshold), then again from its result at ``d/2`` (``stages`` = 2, the
-   default; more stages go on halving): coarse to fine;
+   default; more stages go on halving): coarse to fine, in the points too (every stage but the
+   last moves the anchor points of a grid ``coarse_factor`` = 2 times coarser). A last stage that
+   starts where one already ran on the same clouds (``reuse_last_stage_m``) returns its result;
 4. the refined pose is kept only when its fitness (the share of anchor points with a query point
    within ``d``) is not below that of the pose it started from. On 146 lmo-s2 pairs (XFeat†
    poses, one stage) the refinements that kept their fitness raised the pairs' AR from 0.53 to
@@ -21,10 +23,11 @@ matchers (``refine.per_source``); :func:`object_clouds` builds the clouds once f
 Open3D downsamples the clouds and estimates the normals; the ICP itself (:func:`point_to_plane_icp`)
 is Open3D's algorithm written out, so that a run repeats bit for bit. Cost: one KD-tree of the
 query cloud per pair (scipy), then per iteration one nearest-neighbour query of the anchor points
-(nearly all of the time: 2.2–2.6 ms for lmo-s2's median 2,600 points on one thread of this CPU;
-a second scipy worker made the pipeline slower, its thread competing with torch's) and a 6×6
-solve. On lmo-s2 a refinement makes about 12 such queries with the default two stages (8 with one),
-and the pipeline refines about 11 poses per pair (docs/REGISTRATION.md).
+(nearly all of the time: 2.2–2.6 ms for lmo-s2's median 2,600 points on one thread of this CPU,
+in proportion to the points queried; a second scipy worker made the pipeline slower, its thread
+competing with torch's) and a 6×6 solve. The pipeline refines about 11 poses per pair; over 20
+lmo-s2 pairs the queries pair 220 k anchor points per pair by default, 370 k with every stage on
+all the points and no reuse (docs/REGISTRATION.md, "Coarse points first").
 """
 
 from __future__ import annotations
