@@ -580,3 +580,43 @@ def test_the_default_pipeline_repeats_bit_for_bit_with_predicted_masks(demo_pair
     ]
     assert estimates[0].success and estimates[0].refined
     assert np.array_equal(estimates[0].T_a2q_m, estimates[1].T_a2q_m)
+
+
+def test_registrations_side_by_side_give_the_poses_of_one_after_the_other(monkeypatch, demo_pair) -> None:
+    """With two torch threads the pair's registrations run two at a time, one torch thread each,
+    and the pipeline's pose is the one they give one after the other (``registration.parallel=false``),
+    bit for bit; torch's thread count is restored."""
+    import threading
+
+    import torch
+
+    from horyon.geometry.crop import box_from_mask
+    from horyon.pipeline import PoseEstimator
+
+    frames = demo_pair.frames
+    boxes = [box_from_mask(mask) for mask in demo_pair.masks]
+    calls: list[tuple[int, int]] = []  # (thread, torch threads) of each registration
+    register = PoseEstimator._register
+
+    def recording_register(self, *args, **kwargs):
+        calls.append((threading.get_ident(), torch.get_num_threads()))
+        return register(self, *args, **kwargs)
+
+    monkeypatch.setattr(PoseEstimator, "_register", recording_register)
+    threads = torch.get_num_threads()
+    torch.set_num_threads(2)
+    try:
+        poses, ran = [], []
+        for parallel in ("true", "false"):
+            calls.clear()
+            estimator = PoseEstimator(pipeline_config("horyon", "box", "predicted", [f"registration.parallel={parallel}"]))
+            poses.append(estimator(*frames, demo_pair.prompt, anchor_box=boxes[0], query_box=boxes[1]))
+            ran.append(list(calls))
+            assert torch.get_num_threads() == 2
+    finally:
+        torch.set_num_threads(threads)
+    main = threading.get_ident()
+    assert len(ran[0]) >= 2 and all(t != main and n == 1 for t, n in ran[0])
+    assert len(ran[1]) == len(ran[0]) and all(t == main and n == 2 for t, n in ran[1])
+    assert poses[0].success and np.array_equal(poses[0].T_a2q_m, poses[1].T_a2q_m)
+    assert np.array_equal(poses[0].inliers, poses[1].inliers)

@@ -265,6 +265,36 @@ def test_sc2_immune_to_reduced_float32_matmul_precision() -> None:
     assert rotation_error_deg(res.transform, data.transform) < 0.5
 
 
+def test_registrations_side_by_side_share_the_full_precision_and_restore_the_users() -> None:
+    """Two registrations in two threads at once, under a user's "medium" precision: each gives the
+    pose it gives alone, and "medium" is back once both are done (the first to leave must not
+    restore it while the other still computes, nor the last leave "highest")."""
+    import threading
+
+    data = [make_object_correspondences(800, 0.8, 0.001, np.random.default_rng(s)) for s in (8, 9)]
+    alone = [register(d.points_a, d.points_q, method="sc2", inlier_threshold_m=0.003).transform for d in data]
+    previous = torch.get_float32_matmul_precision()
+    torch.set_float32_matmul_precision("medium")
+    results: list = [None, None]
+    start = threading.Barrier(2)
+
+    def run(i: int) -> None:
+        start.wait()
+        results[i] = register(data[i].points_a, data[i].points_q, method="sc2", inlier_threshold_m=0.003).transform
+
+    try:
+        threads = [threading.Thread(target=run, args=(i,)) for i in (0, 1)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert torch.get_float32_matmul_precision() == "medium"
+    finally:
+        torch.set_float32_matmul_precision(previous)
+    for got, expected in zip(results, alone):
+        assert np.array_equal(np.asarray(got), np.asarray(expected))
+
+
 def test_seeds_are_the_local_maxima_of_the_top_candidates() -> None:
     from horyon.registration.consistency import select_seeds
 

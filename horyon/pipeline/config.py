@@ -13,7 +13,7 @@ key                    meaning
 ``correspondences.*``  ``method`` (``sift``, ``xfeat``, ``horyon``) and its options
 ``mask``               ``auto``, ``oracle``, ``predicted`` or ``none``
 ``crop.*``             ``size_px`` (None: the stage's native size), ``margin``, ``border``
-``registration.*``     ``method``, ``inlier_threshold_m``, ``min_inliers``, ``seed``, its options
+``registration.*``     ``method``, ``inlier_threshold_m``, ``min_inliers``, ``seed``, ``parallel``, its options
 ``refine.*``           ``method`` (``icp``, ``none``), which poses are compared (``per_source``,
                        ``mutual_subsets``, ``runner_ups``) and how (``free_space``, ``match_support``), its options (``voxel_m``, ...)
 ``min_matches``        fewer lifted matches than this is a failure ("too few matches")
@@ -100,6 +100,10 @@ class RegistrationConfig(MethodOptions):
             absolute 10 mm would make nearly every match an inlier. ``null`` turns it off.
         min_inliers: fewest inliers for success (None: the method's default).
         seed: seed of the random choices.
+        parallel: with several torch threads, the registrations of one pair (the union and each
+            matcher's subsets, ``refine.per_source``) run side by side, one thread each, instead of
+            one after the other over all threads: the same results, less time (docs/REGISTRATION.md).
+            Meanwhile torch's thread count, a process-wide setting, is 1.
         options: the method's options dataclass.
     """
 
@@ -109,6 +113,7 @@ class RegistrationConfig(MethodOptions):
     threshold_cap_fraction: float | None = 0.1
     min_inliers: int | None = None
     seed: int = 0
+    parallel: bool = True
     options: Any = None
 
     @staticmethod

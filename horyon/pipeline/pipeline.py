@@ -137,6 +137,27 @@ class PoseEstimator:
             options=options,
         )
 
+    def _register_all(self, lifted, subsets: list[np.ndarray | None], threshold_m: float, alternatives: list[bool]) -> list:
+        """The registrations of ``subsets``, in their order. With ``registration.parallel`` and several
+        torch threads they run side by side, one thread each (as many at once as torch had threads;
+        its count is set back after): their small products use the cores better that way than one at
+        a time over all of them. Each is seeded on its own, so the order they finish in changes
+        nothing (docs/REGISTRATION.md: the same poses as one after the other on lmo-s2 and synthetic validation)."""
+        import torch
+
+        jobs = list(zip(subsets, alternatives))
+        threads = torch.get_num_threads()
+        if not self.config.registration.parallel or threads < 2 or len(jobs) < 2:
+            return [self._register(lifted, subset, threshold_m, alt) for subset, alt in jobs]
+        from concurrent.futures import ThreadPoolExecutor
+
+        torch.set_num_threads(1)
+        try:
+            with ThreadPoolExecutor(min(threads, len(jobs))) as pool:
+                return list(pool.map(lambda job: self._register(lifted, job[0], threshold_m, job[1]), jobs))
+        finally:
+            torch.set_num_threads(threads)
+
     def _runner_ups(self, clouds: Any, subset: np.ndarray | None, n: int) -> bool:
         """Whether the registration of ``subset`` (None: all ``n`` matches) returns runner-up
         hypotheses: only with clouds to refine them on, and as ``refine.runner_ups`` says."""
@@ -305,13 +326,14 @@ class PoseEstimator:
         subsets: list[np.ndarray | None] = [None]  # None: all matches
         if clouds is not None and cfg.refine.per_source:
             subsets += match_subsets(lifted, cfg.min_matches, cfg.refine.mutual_subsets)
-        union, best = None, None  # best: (registration hypothesis, its subset, refined pose, accepted, score)
-        reuse = _RefinedStarts(points[0] if clouds is not None else None, cfg.refine.reuse_within * threshold_m)
-        for subset in subsets:
-            with _timed(timings, "register"):  # runner-up hypotheses only where they are refined (below)
-                candidate = self._register(lifted, subset, threshold_m, alternatives=self._runner_ups(clouds, subset, n))
-            if union is None:
-                union = candidate  # its failure is the one reported when no candidate succeeds
+        with _timed(timings, "register"):  # runner-up hypotheses only where they are refined (below)
+            registered = self._register_all(lifted, subsets, threshold_m, [self._runner_ups(clouds, s, n) for s in subsets])
+        union, best = registered[0], None  # the union's failure is the one reported when no candidate succeeds
+        # best: (registration hypothesis, its subset, refined pose, accepted, score)
+        from horyon.registration.icp import RefinedStarts
+
+        reuse = RefinedStarts(points[0] if clouds is not None else None, cfg.refine.reuse_within * threshold_m)
+        for subset, candidate in zip(subsets, registered):
             if not candidate.success:
                 continue
             # the runner-up hypotheses asked for above are refined too: the depth tells them apart
@@ -355,34 +377,6 @@ class PoseEstimator:
             **matches,
             **common,
         ), score
-
-
-class _RefinedStarts:
-    """The refinements already run, by starting pose: a start that moves ``probes`` (anchor
-    object points, metres) by less than ``within_m`` on average from a known one reuses its result."""
-
-    def __init__(self, points_m: np.ndarray | None, within_m: float) -> None:
-        from horyon.registration.kabsch import probe_points
-
-        self.probes = None if points_m is None else probe_points(points_m)
-        self.within_m = within_m
-        self.starts: list[np.ndarray] = []
-        self.results: list[tuple[np.ndarray, bool, float]] = []
-
-    def _moved(self, T: np.ndarray) -> np.ndarray:
-        return self.probes @ T[:3, :3].T + T[:3, 3]
-
-    def find(self, T: np.ndarray) -> tuple[np.ndarray, bool, float] | None:
-        if self.probes is None or not self.within_m > 0 or not self.starts or len(self.probes) == 0:
-            return None
-        shift = np.linalg.norm(np.stack(self.starts) - self._moved(T), axis=-1).mean(1)
-        i = int(np.argmin(shift))
-        return self.results[i] if shift[i] < self.within_m else None
-
-    def add(self, T: np.ndarray, result: tuple[np.ndarray, bool, float]) -> None:
-        if self.probes is not None:
-            self.starts.append(self._moved(T))
-            self.results.append(result)
 
 
 def _free_space_violations(

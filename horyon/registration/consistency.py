@@ -8,20 +8,32 @@ A rigid motion keeps distances: two inlier correspondences ``(a_i, q_i)``, ``(a_
 from __future__ import annotations
 
 import contextlib
+import threading
 
 import torch
+
+_precision_lock = threading.Lock()
+_precision_open = {"count": 0, "found": "highest"}  # contexts open now, and the precision the first one found
 
 
 @contextlib.contextmanager
 def _full_precision_matmul():
     """Distances come from a matrix product: keep TF32 / bf16 (``set_float32_matmul_precision``
-    "high"/"medium", e.g. set by Lightning users) out of it, or mm-level lengths are lost."""
-    previous = torch.get_float32_matmul_precision()
-    torch.set_float32_matmul_precision("highest")
+    "high"/"medium", e.g. set by Lightning users) out of it, or mm-level lengths are lost. The
+    setting is global: registrations running side by side (the pipeline's ``registration.parallel``)
+    share one "highest" period, and the last to leave restores what the first found."""
+    with _precision_lock:
+        if _precision_open["count"] == 0:
+            _precision_open["found"] = torch.get_float32_matmul_precision()
+            torch.set_float32_matmul_precision("highest")
+        _precision_open["count"] += 1
     try:
         yield
     finally:
-        torch.set_float32_matmul_precision(previous)
+        with _precision_lock:
+            _precision_open["count"] -= 1
+            if _precision_open["count"] == 0:
+                torch.set_float32_matmul_precision(_precision_open["found"])
 
 
 def _centred(points: torch.Tensor) -> torch.Tensor:
