@@ -57,3 +57,16 @@ def demo_pair() -> DemoPair:
         T_a2q_m=T,
         prompt=ds.prompt_table.prompt_for(int(p.obj_id), "standard"),
     )
+
+
+@pytest.fixture
+def fake_refinement(monkeypatch):
+    """``fake_refinement(fn)``: the pipeline refines every start by ``fn(clouds, T_a2q_m, max_distance_m)``,
+    one start at a time or side by side (``refine_all_on_clouds``), instead of ICP."""
+    from horyon.registration import icp
+
+    def use(fn) -> None:
+        monkeypatch.setattr(icp, "refine_on_clouds", fn)
+        monkeypatch.setattr(icp, "refine_all_on_clouds", lambda clouds, starts, d, workers=1: [fn(clouds, T, d) for T in starts])
+
+    return use

@@ -59,7 +59,7 @@ def test_bad_arguments_are_refused(kwargs, match) -> None:
         free_space_violations(**args)
 
 
-def test_the_pipeline_prefers_the_pose_the_other_view_does_not_see_through(monkeypatch, demo_pair) -> None:
+def test_the_pipeline_prefers_the_pose_the_other_view_does_not_see_through(monkeypatch, fake_refinement, demo_pair) -> None:
     """Two refined hypotheses of the first demo pair: the true pose, and the same pose 5 cm closer to
     the query camera with the higher ICP fitness. Fitness alone keeps the floating one; fitness minus
     the free-space violations keeps the true one."""
@@ -79,7 +79,7 @@ def test_the_pipeline_prefers_the_pose_the_other_view_does_not_see_through(monke
         return icp.IcpResult(T_a2q_m, 0.9 if np.array_equal(T_a2q_m, floating) else 0.7, 0.001, True)
 
     monkeypatch.setattr(PoseEstimator, "_register", fake_register)
-    monkeypatch.setattr(icp, "refine_on_clouds", fake_refine)
+    fake_refinement(fake_refine)
     frames, masks = demo_pair.frames, demo_pair.masks
 
     def estimate(overrides: list[str]):

@@ -213,6 +213,33 @@ def test_a_last_stage_that_starts_where_one_already_ran_returns_its_result() -> 
     assert len(shared._last_stages) == 3
 
 
+@pytest.mark.parametrize("reuse_m", [1e-5, 0.0])
+def test_refinements_side_by_side_are_those_of_one_after_the_other(reuse_m) -> None:
+    """``refine_all_on_clouds`` with two threads: every result and the shared last stages (in their
+    order) equal the ones of ``refine_on_clouds`` called start after start, with starts that meet
+    (a nudge of 0.2 µm) and starts that do not; a second batch reuses the first's last stages."""
+    from horyon.registration.icp import (
+        object_clouds,
+        refine_all_on_clouds,
+        refine_on_clouds,
+    )
+
+    a = _object_points()
+    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
+    q = a @ T_true[:3, :3].T + T_true[:3, 3] + np.random.default_rng(1).normal(0, 0.002, a.shape)
+    start = T_true @ _pose([1, -0.5, 0.5], [0.004, -0.002, 0])
+    starts = [start, T_true @ _pose([-2, 1, 0], [-0.004, 0.003, 0]), _pose([0, 0, 0], [2e-7, 0, 0]) @ start, np.eye(4)]
+    one, both = (object_clouds(a, q, IcpOptions(reuse_last_stage_m=reuse_m)) for _ in range(2))
+    for batch in (starts, starts[2:] + [T_true]):
+        expected = [refine_on_clouds(one, T, 0.006) for T in batch]
+        for got, want in zip(refine_all_on_clouds(both, batch, 0.006, workers=2), expected):
+            assert np.array_equal(got.T_a2q_m, want.T_a2q_m) and (got.fitness, got.accepted, got.reason) == (want.fitness, want.accepted, want.reason)
+        assert len(both._last_stages) == len(one._last_stages) == (0 if reuse_m == 0 else len(one._last_stages))
+        for (m1, k1, r1), (m2, k2, r2) in zip(one._last_stages, both._last_stages):
+            assert np.array_equal(m1, m2) and k1 == k2 and np.array_equal(r1[0], r2[0])
+    assert reuse_m == 0 or len(one._last_stages) == 4  # the nudged start shared the first's last stage
+
+
 def test_fit_within_pairs_each_point_with_its_nearest_within_the_distance() -> None:
     from horyon.registration.icp import _kd_tree, fit_within
 
@@ -284,7 +311,7 @@ def test_options_are_checked_and_reachable_from_the_pipeline_config() -> None:
         pipeline_config(overrides=["refine.method=gicp"])
 
 
-def test_the_pipeline_refines_on_the_masked_depth_and_not_without(monkeypatch, demo_pair) -> None:
+def test_the_pipeline_refines_on_the_masked_depth_and_not_without(monkeypatch, fake_refinement, demo_pair) -> None:
     import horyon.registration.icp as icp
     from horyon.pipeline import PoseEstimator
 
@@ -300,7 +327,7 @@ def test_the_pipeline_refines_on_the_masked_depth_and_not_without(monkeypatch, d
         return icp.IcpResult(refined_pose, 0.9, 0.001, True)
 
     monkeypatch.setattr(icp, "object_clouds", fake_clouds)
-    monkeypatch.setattr(icp, "refine_on_clouds", fake_refine)
+    fake_refinement(fake_refine)
 
     def estimate(mask_mode: str, overrides: list[str]):
         config = pipeline_config("xfeat", "box", mask_mode, overrides)
@@ -336,8 +363,7 @@ def test_the_pipeline_refines_on_the_masked_depth_and_not_without(monkeypatch, d
     assert calls[-1][0] == int((est.mask_anchor & (frames[0].depth_m > 0)).sum())
 
 
-def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeypatch, demo_pair) -> None:
-    import horyon.registration.icp as icp
+def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeypatch, fake_refinement, demo_pair) -> None:
     from horyon.pipeline import PoseEstimator
     from horyon.registration.result import RegistrationResult
 
@@ -350,7 +376,7 @@ def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeyp
         return RegistrationResult(poses[key], np.ones(n, bool), True, "", n, "sc2")
 
     monkeypatch.setattr(PoseEstimator, "_register", fake_register)
-    monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle(fitness))
+    fake_refinement(_refine_scored_by_angle(fitness))
     frames, masks = demo_pair.frames, demo_pair.masks
 
     def estimate(overrides: list[str]):
@@ -367,9 +393,8 @@ def test_each_matcher_is_registered_alone_and_the_best_fitting_pose_kept(monkeyp
     assert np.array_equal(unrefined.T_a2q_m, poses["all"]) and not unrefined.refined
 
 
-def test_a_matchers_mutual_matches_are_registered_alone_too(monkeypatch, demo_pair) -> None:
+def test_a_matchers_mutual_matches_are_registered_alone_too(monkeypatch, fake_refinement, demo_pair) -> None:
     from horyon.pipeline import PoseEstimator
-    from horyon.registration import icp
     from horyon.registration.result import RegistrationResult
 
     poses = {"all": _pose([0, 0, 1], [0, 0, 0]), 0: _pose([0, 0, 2], [0, 0, 0]), 1: _pose([0, 0, 3], [0, 0, 0]),
@@ -396,7 +421,7 @@ def test_a_matchers_mutual_matches_are_registered_alone_too(monkeypatch, demo_pa
             return m
 
     monkeypatch.setattr(PoseEstimator, "_register", fake_register)
-    monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle(fitness))
+    fake_refinement(_refine_scored_by_angle(fitness))
     frames, masks = demo_pair.frames, demo_pair.masks
 
     def estimate(overrides: list[str]):
@@ -412,8 +437,7 @@ def test_a_matchers_mutual_matches_are_registered_alone_too(monkeypatch, demo_pa
     assert registered == ["all", 0, 1] and np.array_equal(without.T_a2q_m, poses[1])
 
 
-def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(monkeypatch, demo_pair) -> None:
-    import horyon.registration.icp as icp
+def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(monkeypatch, fake_refinement, demo_pair) -> None:
     from horyon.pipeline import PoseEstimator
     from horyon.registration.result import RegistrationResult
 
@@ -428,7 +452,7 @@ def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(
         return RegistrationResult(best_by_inliers, np.ones(n, bool), True, "", n, "sc2", alternatives=(alternative,))
 
     monkeypatch.setattr(PoseEstimator, "_register", fake_register)
-    monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle(fitness))
+    fake_refinement(_refine_scored_by_angle(fitness))
     frames, masks = demo_pair.frames, demo_pair.masks
 
     def estimate(overrides: list[str]):
@@ -443,9 +467,8 @@ def test_the_union_registrations_alternatives_are_refined_and_the_best_fit_kept(
 
 
 @pytest.mark.parametrize("rule, asked", [("union", {"all"}), ("minority", {"all", 1}), ("all", {"all", 0, 1})])
-def test_runner_ups_are_asked_of_the_registrations_the_rule_names(monkeypatch, rule, asked, demo_pair) -> None:
+def test_runner_ups_are_asked_of_the_registrations_the_rule_names(monkeypatch, fake_refinement, rule, asked, demo_pair) -> None:
     """Source 0 holds most of the matches, source 1 a minority (a quarter of source 0's, repeated)."""
-    import horyon.registration.icp as icp
     from horyon.pipeline import PoseEstimator
     from horyon.registration.result import RegistrationResult
 
@@ -457,7 +480,7 @@ def test_runner_ups_are_asked_of_the_registrations_the_rule_names(monkeypatch, r
         return RegistrationResult(np.eye(4), np.ones(n, bool), True, "", n, "sc2")
 
     monkeypatch.setattr(PoseEstimator, "_register", fake_register)
-    monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle({0: 0.5}))
+    fake_refinement(_refine_scored_by_angle({0: 0.5}))
     frames, masks = demo_pair.frames, demo_pair.masks
     config = pipeline_config("xfeat", "box", "oracle", [f"refine.runner_ups={rule}"])
     PoseEstimator(config, correspondences=_two_sources(0.25))(*frames, "object", anchor_mask=masks[0], query_mask=masks[1])
@@ -470,11 +493,10 @@ def test_an_unknown_runner_up_rule_is_refused() -> None:
         pipeline_config("horyon", overrides=["refine.runner_ups=some"])
 
 
-def test_match_support_decides_between_poses_that_fit_the_depth_alike(monkeypatch, demo_pair) -> None:
+def test_match_support_decides_between_poses_that_fit_the_depth_alike(monkeypatch, fake_refinement, demo_pair) -> None:
     """Two hypotheses whose refined poses score the same on the depth: the one backed by the larger
     share of its matches wins with ``refine.match_support`` > 0; at 0 the tie goes to the first
     (the one with most inliers). A lead in fitness larger than the support's weight still wins."""
-    import horyon.registration.icp as icp
     from horyon.pipeline import PoseEstimator
     from horyon.registration.result import RegistrationResult
 
@@ -490,7 +512,7 @@ def test_match_support_decides_between_poses_that_fit_the_depth_alike(monkeypatc
     frames, masks = demo_pair.frames, demo_pair.masks
 
     def chosen(fitness: dict[int, float], overrides: list[str]) -> np.ndarray:
-        monkeypatch.setattr(icp, "refine_on_clouds", _refine_scored_by_angle(fitness))
+        fake_refinement(_refine_scored_by_angle(fitness))
         config = pipeline_config("xfeat", "box", "oracle", ["refine.free_space=false", *overrides])
         return PoseEstimator(config)(*frames, "object", anchor_mask=masks[0], query_mask=masks[1]).T_a2q_m
 
@@ -508,12 +530,11 @@ def test_a_bad_match_support_weight_is_refused(weight) -> None:
         pipeline_config("horyon", overrides=[f"refine.match_support={weight}"])
 
 
-def test_a_hypothesis_starting_where_one_was_refined_reuses_its_refinement(monkeypatch, demo_pair) -> None:
+def test_a_hypothesis_starting_where_one_was_refined_reuses_its_refinement(monkeypatch, fake_refinement, demo_pair) -> None:
     """Three hypotheses: two start 0.1 mm apart, one 2° away. ICP runs once per distinct start
     with ``refine.reuse_within`` (a fraction of the inlier threshold); the reused one still adds its
     own match support, so among the two alike starts the better-supported one is chosen. At the
     default 0 every hypothesis is refined."""
-    import horyon.registration.icp as icp
     from horyon.pipeline import PoseEstimator
     from horyon.registration.result import RegistrationResult
 
@@ -534,7 +555,7 @@ def test_a_hypothesis_starting_where_one_was_refined_reuses_its_refinement(monke
         return scored(clouds, T_a2q_m, max_distance_m)
 
     monkeypatch.setattr(PoseEstimator, "_register", fake_register)
-    monkeypatch.setattr(icp, "refine_on_clouds", counting_refine)
+    fake_refinement(counting_refine)
     frames, masks = demo_pair.frames, demo_pair.masks
 
     def estimate(overrides: list[str]):

@@ -102,8 +102,8 @@ class RegistrationConfig(MethodOptions):
         seed: seed of the random choices.
         parallel: with several torch threads, the registrations of one pair (the union and each
             matcher's subsets, ``refine.per_source``) run side by side, one thread each, instead of
-            one after the other over all threads: the same results, less time (docs/REGISTRATION.md).
-            Meanwhile torch's thread count, a process-wide setting, is 1.
+            one after the other over all threads, and so do their ICP refinements: the same results,
+            less time (docs/REGISTRATION.md). Meanwhile torch's thread count, a process-wide setting, is 1.
         options: the method's options dataclass.
     """
 

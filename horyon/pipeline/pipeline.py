@@ -158,6 +158,34 @@ class PoseEstimator:
         finally:
             torch.set_num_threads(threads)
 
+    def _refine_all(self, clouds: Any, points: list[np.ndarray], starts: list, anchor: RGBDFrame, query: RGBDFrame,
+                    threshold_m: float) -> tuple[list[int], list[tuple[np.ndarray, bool, float]]]:
+        """Each start refined on the clouds (ICP; side by side as for :meth:`_register_all`), those
+        within ``refine.reuse_within`` of an earlier start once: which refinement each start takes,
+        and per refinement (pose, accepted, fitness less the free-space violations with ``refine.free_space``)."""
+        import torch
+
+        from horyon.registration.icp import RefinedStarts, refine_all_on_clouds
+
+        cfg = self.config.refine
+        reuse, distinct, refined_as = RefinedStarts(points[0], cfg.reuse_within * threshold_m), [], []
+        for T in starts:
+            T = np.asarray(T, dtype=np.float64)
+            known = reuse.find(T)
+            if known is None:
+                known = len(distinct)
+                reuse.add(T, known)
+                distinct.append(T)
+            refined_as.append(known)
+        workers = torch.get_num_threads() if self.config.registration.parallel else 1
+        depth = []
+        for icp in refine_all_on_clouds(clouds, distinct, threshold_m, workers):
+            score = icp.fitness
+            if cfg.free_space:
+                score -= _free_space_violations(points, icp.T_a2q_m, anchor, query, threshold_m)
+            depth.append((icp.T_a2q_m, icp.accepted, score))
+        return refined_as, depth
+
     def _runner_ups(self, clouds: Any, subset: np.ndarray | None, n: int) -> bool:
         """Whether the registration of ``subset`` (None: all ``n`` matches) returns runner-up
         hypotheses: only with clouds to refine them on, and as ``refine.runner_ups`` says."""
@@ -318,7 +346,7 @@ class PoseEstimator:
         surface = filters if filters[0] is not None and filters[1] is not None else (pred_a, pred_q)
         clouds = None
         if cfg.refine.method == "icp" and surface[0] is not None and surface[1] is not None:
-            from horyon.registration.icp import object_clouds, refine_on_clouds
+            from horyon.registration.icp import object_clouds
 
             with _timed(timings, "refine"):
                 points = [backproject_depth_map(f.depth_m, f.intrinsics.K, m)[0] for f, m in zip((anchor, query), surface)]
@@ -329,31 +357,19 @@ class PoseEstimator:
         with _timed(timings, "register"):  # runner-up hypotheses only where they are refined (below)
             registered = self._register_all(lifted, subsets, threshold_m, [self._runner_ups(clouds, s, n) for s in subsets])
         union, best = registered[0], None  # the union's failure is the one reported when no candidate succeeds
-        # best: (registration hypothesis, its subset, refined pose, accepted, score)
-        from horyon.registration.icp import RefinedStarts
-
-        reuse = RefinedStarts(points[0] if clouds is not None else None, cfg.refine.reuse_within * threshold_m)
-        for subset, candidate in zip(subsets, registered):
-            if not candidate.success:
-                continue
-            # the runner-up hypotheses asked for above are refined too: the depth tells them apart
-            for hypothesis in (candidate, *candidate.alternatives):
-                T, accepted, score = np.asarray(hypothesis.transform, dtype=np.float64), False, 0.0
-                if clouds is not None:
-                    with _timed(timings, "refine"):
-                        known = reuse.find(T)
-                        if known is None:
-                            icp = refine_on_clouds(clouds, T, threshold_m)
-                            depth_score = icp.fitness
-                            if cfg.refine.free_space:
-                                depth_score -= _free_space_violations(points, icp.T_a2q_m, anchor, query, threshold_m)
-                            known = (icp.T_a2q_m, icp.accepted, depth_score)
-                            reuse.add(T, known)
-                        T, accepted, score = known
-                        if cfg.refine.match_support:
-                            score += cfg.refine.match_support * float(np.mean(hypothesis.inliers))
-                if best is None or score > best[4]:  # strictly better: the union's best wins ties
-                    best = (hypothesis, subset, T, accepted, score)
+        # the runner-up hypotheses asked for above are refined too: the depth tells them apart
+        hypotheses = [(subset, h) for subset, c in zip(subsets, registered) if c.success for h in (c, *c.alternatives)]
+        if clouds is not None:
+            with _timed(timings, "refine"):
+                refined_as, depth = self._refine_all(clouds, points, [h.transform for _, h in hypotheses], anchor, query, threshold_m)
+        for i, (subset, hypothesis) in enumerate(hypotheses):
+            T, accepted, score = np.asarray(hypothesis.transform, dtype=np.float64), False, 0.0
+            if clouds is not None:
+                T, accepted, score = depth[refined_as[i]]
+                if cfg.refine.match_support:
+                    score += cfg.refine.match_support * float(np.mean(hypothesis.inliers))
+            if best is None or score > best[4]:  # strictly better: the union's best wins ties
+                best = (hypothesis, subset, T, accepted, score)  # (hypothesis, its subset, refined pose, accepted, score)
         if best is None:
             reg, T_a2q_m, refined, inliers, score = union, np.eye(4), False, np.asarray(union.inliers, dtype=bool), -np.inf
         else:

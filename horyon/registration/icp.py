@@ -27,7 +27,8 @@ query cloud per pair (scipy), then per iteration one nearest-neighbour query of 
 in proportion to the points queried; a second scipy worker made the pipeline slower, its thread
 competing with torch's) and a 6×6 solve. The pipeline refines about 11 poses per pair; over 20
 lmo-s2 pairs the queries pair 220 k anchor points per pair by default, 370 k with every stage on
-all the points and no reuse (docs/REGISTRATION.md, "Coarse points first").
+all the points and no reuse (docs/REGISTRATION.md, "Coarse points first"). :func:`refine_all_on_clouds`
+runs a pair's refinements side by side in threads, with the results of one after the other.
 """
 
 from __future__ import annotations
@@ -324,8 +325,9 @@ def pose_fit(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float, b
     return fit_within(clouds.tree(target), transform_points(T, source), max_distance_m)
 
 
-def refine_on_clouds(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float) -> IcpResult:
-    """Steps 3–4 of the module doc on prepared clouds; see :func:`refine_icp` for the arguments."""
+def _before_last_stage(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float) -> IcpResult | tuple:
+    """Checks and every stage but the last (step 3): an :class:`IcpResult` when the clouds are too
+    small to refine on, else (T0, pose, the start's fit, the end's fit: None when a last stage follows)."""
     opts = clouds.options
     T0 = np.asarray(T_a2q_m, dtype=np.float64)
     if T0.shape != (4, 4) or not np.isfinite(T0).all():
@@ -338,17 +340,18 @@ def refine_on_clouds(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: 
     stages, iterations = int(opts.stages), int(opts.iterations)
     coarse = clouds.anchor_coarse_m
     if coarse is not None and len(coarse) >= opts.min_points:
-        start, T, first = pose_fit(clouds, T0, max_distance_m), T0, stages - 1  # the fitness of all the points
+        start, T = pose_fit(clouds, T0, max_distance_m), T0  # the fitness of all the points
         for stage in range(stages - 1):
             T = _point_to_plane_icp(clouds, T, max_distance_m / 2**stage, iterations, source_m=coarse)[0]
-    else:
-        T, start, end = point_to_plane_icp(clouds, T0, max_distance_m, iterations)
-        first = 1
-    for stage in range(first, stages):
-        # the finer stages' queries look as far as max_distance_m: their last one scores the pose there
-        fine = _last_stage if stage == stages - 1 else _point_to_plane_icp
-        T, _, _, last = fine(clouds, T, max_distance_m / 2**stage, iterations, query_bound_m=max_distance_m)
-        end = last.fit(max_distance_m)
+        return T0, T, start, None
+    T, start, end = point_to_plane_icp(clouds, T0, max_distance_m, iterations)
+    for stage in range(1, stages - 1):  # the finer stages' queries look as far as max_distance_m: their last one scores the pose there
+        T = _point_to_plane_icp(clouds, T, max_distance_m / 2**stage, iterations, query_bound_m=max_distance_m)[0]
+    return T0, T, start, (end if stages == 1 else None)
+
+
+def _kept(T0: np.ndarray, T: np.ndarray, start: Fit, end: Fit) -> IcpResult:
+    """Step 4: the refined pose, or the start when ICP diverged or lowered the fitness."""
     keep = IcpResult(T0, start.fitness, start.rmse_m, False)
     if not np.isfinite(T).all():
         keep.reason = "ICP diverged"
@@ -357,6 +360,63 @@ def refine_on_clouds(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: 
         keep.reason = f"ICP lowered the fitness ({start.fitness:.3f} → {end.fitness:.3f})"
         return keep
     return IcpResult(T, end.fitness, end.rmse_m, True)
+
+
+def refine_on_clouds(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float) -> IcpResult:
+    """Steps 3–4 of the module doc on prepared clouds; see :func:`refine_icp` for the arguments."""
+    head = _before_last_stage(clouds, T_a2q_m, max_distance_m)
+    if isinstance(head, IcpResult):
+        return head
+    T0, T, start, end = head
+    if end is None:
+        last_m = max_distance_m / 2 ** (int(clouds.options.stages) - 1)
+        T, _, _, last = _last_stage(clouds, T, last_m, int(clouds.options.iterations), query_bound_m=max_distance_m)
+        end = last.fit(max_distance_m)
+    return _kept(T0, T, start, end)
+
+
+def refine_all_on_clouds(clouds: ObjectClouds, starts: list[np.ndarray], max_distance_m: float, workers: int = 1) -> list[IcpResult]:
+    """:func:`refine_on_clouds` of each pose of ``starts``, in order, up to ``workers`` at a time in
+    threads (the KD-tree queries, most of the time, release the GIL). The results are those of one
+    call after the other: the stages before the last run side by side; then each last stage is looked
+    up among those already run (``reuse_last_stage_m``) in the order the calls would have met them,
+    and the distinct ones run side by side."""
+    if workers < 2 or len(starts) < 2:
+        return [refine_on_clouds(clouds, T, max_distance_m) for T in starts]
+    from concurrent.futures import ThreadPoolExecutor
+
+    opts = clouds.options
+    last_m, iterations, within = max_distance_m / 2 ** (int(opts.stages) - 1), int(opts.iterations), opts.reuse_last_stage_m
+    clouds.tree("query")  # built once, before the threads
+    with ThreadPoolExecutor(min(workers, len(starts))) as pool:
+        heads = list(pool.map(lambda T: _before_last_stage(clouds, T, max_distance_m), starts))
+        key, runs, source = (last_m, max_distance_m), [], []  # runs: the poses whose last stage runs; source: where each result comes from
+        for head in heads:
+            if isinstance(head, IcpResult) or head[3] is not None:
+                source.append(None)
+                continue
+            moved = transform_points(head[1], clouds._probes)
+            known = next((entry for entry in clouds._last_stages if within > 0 and entry[1] == key
+                          and np.linalg.norm(entry[0] - moved, axis=1).mean() < within), None)
+            if known is None:
+                known = (moved, key, len(runs))  # its result comes from runs[len(runs)], filled in below
+                runs.append(head[1])
+                if within > 0:
+                    clouds._last_stages.append(known)
+            source.append(known)
+        ran = list(pool.map(lambda T: _point_to_plane_icp(clouds, T, last_m, iterations, query_bound_m=max_distance_m), runs))
+    clouds._last_stages = [(m, k, ran[r] if isinstance(r, int) else r) for m, k, r in clouds._last_stages]
+    out = []
+    for head, known in zip(heads, source):
+        if isinstance(head, IcpResult):
+            out.append(head)
+            continue
+        T0, T, start, end = head
+        if known is not None:
+            result = ran[known[2]] if isinstance(known[2], int) else known[2]
+            T, end = result[0], result[3].fit(max_distance_m)
+        out.append(_kept(T0, T, start, end))
+    return out
 
 
 def refine_icp(
