@@ -605,7 +605,7 @@ def test_the_default_pipeline_repeats_bit_for_bit_with_predicted_masks(demo_pair
 
 def test_registrations_side_by_side_give_the_poses_of_one_after_the_other(monkeypatch, demo_pair) -> None:
     """With two torch threads the pair's registrations run two at a time, one torch thread each,
-    and the pipeline's pose is the one they give one after the other (``registration.parallel=false``),
+    and the pipeline's pose is the one they give one after the other (``parallel=false``),
     bit for bit; torch's thread count is restored."""
     import threading
 
@@ -630,7 +630,7 @@ def test_registrations_side_by_side_give_the_poses_of_one_after_the_other(monkey
         poses, ran = [], []
         for parallel in ("true", "false"):
             calls.clear()
-            estimator = PoseEstimator(pipeline_config("horyon", "box", "predicted", [f"registration.parallel={parallel}"]))
+            estimator = PoseEstimator(pipeline_config("horyon", "box", "predicted", [f"parallel={parallel}"]))
             poses.append(estimator(*frames, demo_pair.prompt, anchor_box=boxes[0], query_box=boxes[1]))
             ran.append(list(calls))
             assert torch.get_num_threads() == 2

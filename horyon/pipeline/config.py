@@ -13,11 +13,13 @@ key                    meaning
 ``correspondences.*``  ``method`` (``sift``, ``xfeat``, ``horyon``) and its options
 ``mask``               ``auto``, ``oracle``, ``predicted`` or ``none``
 ``crop.*``             ``size_px`` (None: the stage's native size), ``margin``, ``border``
-``registration.*``     ``method``, ``inlier_threshold_m``, ``min_inliers``, ``seed``, ``parallel``, its options
+``registration.*``     ``method``, ``inlier_threshold_m``, ``min_inliers``, ``seed``, its options
 ``refine.*``           ``method`` (``icp``, ``none``), which poses are compared (``per_source``,
                        ``mutual_subsets``, ``runner_ups``) and how (``free_space``, ``match_support``), its options (``voxel_m``, ...)
 ``min_matches``        fewer lifted matches than this is a failure ("too few matches")
 ``device``             torch device of every network stage
+``parallel``           with several torch threads, a pair's registrations (one torch thread each) and ICP
+                       refinements run side by side: the same results, less time (docs/REGISTRATION.md)
 =====================  ==========================================================================
 """
 
@@ -100,10 +102,6 @@ class RegistrationConfig(MethodOptions):
             absolute 10 mm would make nearly every match an inlier. ``null`` turns it off.
         min_inliers: fewest inliers for success (None: the method's default).
         seed: seed of the random choices.
-        parallel: with several torch threads, the registrations of one pair (the union and each
-            matcher's subsets, ``refine.per_source``) run side by side, one thread each, instead of
-            one after the other over all threads, and so do their ICP refinements: the same results,
-            less time (docs/REGISTRATION.md). Meanwhile torch's thread count, a process-wide setting, is 1.
         options: the method's options dataclass.
     """
 
@@ -113,7 +111,6 @@ class RegistrationConfig(MethodOptions):
     threshold_cap_fraction: float | None = 0.1
     min_inliers: int | None = None
     seed: int = 0
-    parallel: bool = True
     options: Any = None
 
     @staticmethod
@@ -186,6 +183,7 @@ class PipelineConfig:
     refine: RefineConfig = field(default_factory=RefineConfig)
     min_matches: int = 5
     device: str = "cpu"
+    parallel: bool = True  # module doc; meanwhile torch's thread count, a process-wide setting, is 1
 
     def __post_init__(self) -> None:
         if self.mask not in (AUTO, *MASK_MODES):

@@ -138,7 +138,7 @@ class PoseEstimator:
         )
 
     def _register_all(self, lifted, subsets: list[np.ndarray | None], threshold_m: float, alternatives: list[bool]) -> list:
-        """The registrations of ``subsets``, in their order. With ``registration.parallel`` and several
+        """The registrations of ``subsets``, in their order. With ``parallel`` and several
         torch threads they run side by side, one thread each (as many at once as torch had threads;
         its count is set back after): their small products use the cores better that way than one at
         a time over all of them. Each is seeded on its own, so the order they finish in changes
@@ -147,7 +147,7 @@ class PoseEstimator:
 
         jobs = list(zip(subsets, alternatives))
         threads = torch.get_num_threads()
-        if not self.config.registration.parallel or threads < 2 or len(jobs) < 2:
+        if not self.config.parallel or threads < 2 or len(jobs) < 2:
             return [self._register(lifted, subset, threshold_m, alt) for subset, alt in jobs]
         from concurrent.futures import ThreadPoolExecutor
 
@@ -177,7 +177,7 @@ class PoseEstimator:
                 reuse.add(T, known)
                 distinct.append(T)
             refined_as.append(known)
-        workers = torch.get_num_threads() if self.config.registration.parallel else 1
+        workers = torch.get_num_threads() if self.config.parallel else 1
         depth = []
         for icp in refine_all_on_clouds(clouds, distinct, threshold_m, workers):
             score = icp.fitness

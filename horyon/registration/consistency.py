@@ -20,7 +20,7 @@ _precision_open = {"count": 0, "found": "highest"}  # contexts open now, and the
 def _full_precision_matmul():
     """Distances come from a matrix product: keep TF32 / bf16 (``set_float32_matmul_precision``
     "high"/"medium", e.g. set by Lightning users) out of it, or mm-level lengths are lost. The
-    setting is global: registrations running side by side (the pipeline's ``registration.parallel``)
+    setting is global: registrations running side by side (the pipeline's ``parallel``)
     share one "highest" period, and the last to leave restores what the first found."""
     with _precision_lock:
         if _precision_open["count"] == 0:
