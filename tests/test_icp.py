@@ -102,14 +102,18 @@ def _o3d(points_m: np.ndarray, normals: np.ndarray | None = None):
     return cloud
 
 
+def _noisy_patch(seed: int = 1) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The patch's points, a true pose, and the patch moved by it with 2 mm noise (metres)."""
+    a = _object_points()
+    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
+    return a, T_true, a @ T_true[:3, :3].T + T_true[:3, 3] + np.random.default_rng(seed).normal(0, 0.002, a.shape)
+
+
 def _noisy_partial_pair(seed: int = 1):
     """Clouds of a patch seen with 2 mm noise, the query seeing 70 % of it, and a start 1° / 4 mm off."""
     from horyon.registration.icp import object_clouds
 
-    a = _object_points()
-    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
-    rng = np.random.default_rng(seed)
-    q = a @ T_true[:3, :3].T + T_true[:3, 3] + rng.normal(0, 0.002, a.shape)
+    a, T_true, q = _noisy_patch(seed)
     return object_clouds(a, q[a[:, 0] < 0.02]), T_true @ _pose([1, -0.5, 0.5], [0.004, -0.002, 0])
 
 
@@ -153,9 +157,7 @@ def test_a_farther_looking_query_changes_neither_the_pairs_nor_the_pose() -> Non
         pose_fit,
     )
 
-    a = _object_points()
-    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
-    q = a @ T_true[:3, :3].T + T_true[:3, 3] + np.random.default_rng(4).normal(0, 0.002, a.shape)
+    a, T_true, q = _noisy_patch(seed=4)
     clouds = object_clouds(a, q, IcpOptions())
     start = T_true @ _pose([2, 0, 0], [0.003, 0, 0])
     T, _, fit = point_to_plane_icp(clouds, start, 0.003, 30)
@@ -170,9 +172,7 @@ def test_a_coarse_first_stage_refines_as_well_and_reports_the_full_cloud_s_fitne
     and every fitness use all the points."""
     from horyon.registration.icp import object_clouds, pose_fit, refine_on_clouds
 
-    a = _object_points()
-    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
-    q = a @ T_true[:3, :3].T + T_true[:3, 3] + np.random.default_rng(1).normal(0, 0.002, a.shape)
+    a, T_true, q = _noisy_patch()
     start = T_true @ _pose([1, -0.5, 0.5], [0.004, -0.002, 0])
 
     def error_mm(T: np.ndarray) -> float:  # mean displacement of the object points from the true pose
@@ -195,9 +195,7 @@ def test_a_last_stage_that_starts_where_one_already_ran_returns_its_result() -> 
     starts farther apart, or other distances, run their own."""
     from horyon.registration.icp import object_clouds, refine_on_clouds
 
-    a = _object_points()
-    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
-    q = a @ T_true[:3, :3].T + T_true[:3, 3] + np.random.default_rng(1).normal(0, 0.002, a.shape)
+    a, T_true, q = _noisy_patch()
     start = T_true @ _pose([1, -0.5, 0.5], [0.004, -0.002, 0])
     nudged = _pose([0, 0, 0], [2e-7, 0, 0]) @ start
     far = T_true @ _pose([-2, 1, 0], [-0.004, 0.003, 0])
@@ -224,9 +222,7 @@ def test_refinements_side_by_side_are_those_of_one_after_the_other(reuse_m) -> N
         refine_on_clouds,
     )
 
-    a = _object_points()
-    T_true = _pose([5, -10, 20], [0.02, -0.01, 0.05])
-    q = a @ T_true[:3, :3].T + T_true[:3, 3] + np.random.default_rng(1).normal(0, 0.002, a.shape)
+    a, T_true, q = _noisy_patch()
     start = T_true @ _pose([1, -0.5, 0.5], [0.004, -0.002, 0])
     starts = [start, T_true @ _pose([-2, 1, 0], [-0.004, 0.003, 0]), _pose([0, 0, 0], [2e-7, 0, 0]) @ start, np.eye(4)]
     one, both = (object_clouds(a, q, IcpOptions(reuse_last_stage_m=reuse_m)) for _ in range(2))

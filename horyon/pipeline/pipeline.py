@@ -165,7 +165,8 @@ class PoseEstimator:
         and per refinement (pose, accepted, fitness less the free-space violations with ``refine.free_space``)."""
         import torch
 
-        from horyon.registration.icp import RefinedStarts, refine_all_on_clouds
+        from horyon.registration.icp import refine_all_on_clouds
+        from horyon.registration.refined_starts import RefinedStarts
 
         cfg = self.config.refine
         reuse, distinct, refined_as = RefinedStarts(points[0], cfg.reuse_within * threshold_m), [], []

@@ -34,7 +34,6 @@ runs a pair's refinements side by side in threads, with the results of one after
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
@@ -267,6 +266,17 @@ def _point_to_plane_icp(
     return T, start, fit, last
 
 
+def _shared_last_stage(entries: list[tuple], moved_probes: np.ndarray, key: tuple, within_m: float) -> tuple | None:
+    """The first of ``entries`` (probes moved by a last stage's start, its distances, its result) at
+    distances ``key`` whose start moved the probes less than ``within_m`` on average from
+    ``moved_probes``; None when there is none (or ``within_m`` is 0)."""
+    if within_m > 0:
+        for entry in entries:
+            if entry[1] == key and np.linalg.norm(entry[0] - moved_probes, axis=1).mean() < within_m:
+                return entry
+    return None
+
+
 def _last_stage(
     clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float, max_iterations: int, query_bound_m: float,
 ) -> tuple[np.ndarray, Fit, Fit, _Nearest]:
@@ -276,43 +286,13 @@ def _last_stage(
     within = clouds.options.reuse_last_stage_m
     moved = transform_points(np.asarray(T_a2q_m, dtype=np.float64), clouds._probes)
     key = (max_distance_m, query_bound_m)
-    if within > 0:
-        for probes, known_key, result in clouds._last_stages:
-            if known_key == key and np.linalg.norm(probes - moved, axis=1).mean() < within:
-                return result
+    known = _shared_last_stage(clouds._last_stages, moved, key, within)
+    if known is not None:
+        return known[2]
     result = _point_to_plane_icp(clouds, T_a2q_m, max_distance_m, max_iterations, query_bound_m=query_bound_m)
     if within > 0:
         clouds._last_stages.append((moved, key, result))
     return result
-
-
-class RefinedStarts:
-    """The refinements already run on one pair, by starting pose: a start that moves the probes of
-    ``points_m`` (anchor object points, metres; :func:`~horyon.registration.kabsch.probe_points`) by
-    less than ``within_m`` on average from a known one reuses its result, the nearest one
-    (the pipeline's ``refine.reuse_within``; :func:`_last_stage` does the same inside the ICP).
-    ``result`` is whatever the caller keeps of a refinement."""
-
-    def __init__(self, points_m: np.ndarray | None, within_m: float) -> None:
-        self.probes = None if points_m is None else probe_points(points_m)
-        self.within_m = within_m
-        self.starts: list[np.ndarray] = []
-        self.results: list[Any] = []
-
-    def _moved(self, T: np.ndarray) -> np.ndarray:
-        return self.probes @ T[:3, :3].T + T[:3, 3]
-
-    def find(self, T: np.ndarray) -> Any | None:
-        if self.probes is None or not self.within_m > 0 or not self.starts or len(self.probes) == 0:
-            return None
-        shift = np.linalg.norm(np.stack(self.starts) - self._moved(T), axis=-1).mean(1)
-        i = int(np.argmin(shift))
-        return self.results[i] if shift[i] < self.within_m else None
-
-    def add(self, T: np.ndarray, result: Any) -> None:
-        if self.probes is not None:
-            self.starts.append(self._moved(T))
-            self.results.append(result)
 
 
 def pose_fit(clouds: ObjectClouds, T_a2q_m: np.ndarray, max_distance_m: float, backward: bool = False) -> Fit:
@@ -390,22 +370,23 @@ def refine_all_on_clouds(clouds: ObjectClouds, starts: list[np.ndarray], max_dis
     clouds.tree("query")  # built once, before the threads
     with ThreadPoolExecutor(min(workers, len(starts))) as pool:
         heads = list(pool.map(lambda T: _before_last_stage(clouds, T, max_distance_m), starts))
-        key, runs, source = (last_m, max_distance_m), [], []  # runs: the poses whose last stage runs; source: where each result comes from
+        key, runs, planned, source = (last_m, max_distance_m), [], [], []
+        # runs: the poses whose last stage runs; planned: their memo entries, result = index into runs;
+        # source: per start, the entry its last stage's result comes from (None: no last stage)
         for head in heads:
             if isinstance(head, IcpResult) or head[3] is not None:
                 source.append(None)
                 continue
             moved = transform_points(head[1], clouds._probes)
-            known = next((entry for entry in clouds._last_stages if within > 0 and entry[1] == key
-                          and np.linalg.norm(entry[0] - moved, axis=1).mean() < within), None)
+            known = _shared_last_stage(clouds._last_stages + planned, moved, key, within)
             if known is None:
-                known = (moved, key, len(runs))  # its result comes from runs[len(runs)], filled in below
+                known = (moved, key, len(runs))
                 runs.append(head[1])
                 if within > 0:
-                    clouds._last_stages.append(known)
+                    planned.append(known)
             source.append(known)
         ran = list(pool.map(lambda T: _point_to_plane_icp(clouds, T, last_m, iterations, query_bound_m=max_distance_m), runs))
-    clouds._last_stages = [(m, k, ran[r] if isinstance(r, int) else r) for m, k, r in clouds._last_stages]
+    clouds._last_stages += [(m, k, ran[j]) for m, k, j in planned]
     out = []
     for head, known in zip(heads, source):
         if isinstance(head, IcpResult):
