@@ -74,6 +74,25 @@ def test_no_box_and_box_elsewhere_are_told_apart(demo):
     assert len(score_localiser(ScriptedLocaliser(ds, standard(prompts), {}), ds, prompts.prompt_for, frames=1)) == 3
 
 
+def test_candidate_recall_tells_a_wrong_choice_from_missing_candidates(demo):
+    ds, prompts = demo
+
+    class Choosing(ScriptedLocaliser):
+        """Returns the shifted box, having chosen it among the shifted and the right one."""
+
+        def __call__(self, frame, prompt, hint):
+            right = super().__call__(frame, prompt, hint).box_xywh
+            x, y, w, h = right
+            return Localisation((x + 2 * w, y, w, h), 0.9, candidates_xywh=((x + 2 * w, y, w, h), right))
+
+    records = score_localiser(Choosing(ds, standard(prompts), {1: "right", 2: "right"}), ds, prompts.prompt_for)
+    s = summarise(records)
+    assert s["recall"] == 0.0 and s["candidate_recall"] == 1.0
+    assert all(r.best_candidate_iou == pytest.approx(1.0) for r in records)
+    plain = summarise(score_localiser(ScriptedLocaliser(ds, standard(prompts), {1: "right"}), ds, prompts.prompt_for))
+    assert "candidate_recall" not in plain  # a localiser that shows no candidates
+
+
 def test_absent_mode_asks_for_objects_not_in_the_image(demo, monkeypatch):
     ds, prompts = demo
     loc = ScriptedLocaliser(ds, standard(prompts), {})
@@ -102,6 +121,7 @@ def test_bench_localise_json_report(tmp_path, demo):
     report = json.loads(out.read_text())
     assert report["summary"]["instances"] == 3 and set(report["per_object"]) == {"1", "2"}
     assert len(report["records"]) == 3 and all(0.0 <= r["iou"] <= 1.0 for r in report["records"])
+    assert report["summary"]["candidate_recall"] >= report["summary"]["recall"]  # the depth proposals chosen among
     prompts = tmp_path / "absent.json"
     prompts.write_text(json.dumps({"1": {"standard": "purple umbrella"}, "2": {"standard": "green apple"}}))
     assert main(["bench", "localise", "--dataset", str(DEMO), "--split", "train", "--prompts", str(prompts)]) == 0

@@ -3,7 +3,10 @@
 For every annotated instance (visible fraction ≥ ``--min-visib``) of up to ``--frames`` images per
 scene, the localiser gets the full frame and the object's prompt (:mod:`horyon.localise.scoring`).
 Prints, overall and per object: recall@0.5 (box IoU ≥ 0.5), mean IoU, the share with no box
-returned and the share with a box elsewhere (IoU < 0.5), and the median seconds per image.
+returned and the share with a box elsewhere (IoU < 0.5), and the median seconds per image; for the
+region scorer also "a candidate right": the share of instances for which one of the depth
+proposals it chose among has IoU ≥ 0.5 (the recall a perfect choice would give; when it is low,
+the proposals fail, not the scorer).
 ``--prompts FILE`` replaces the dataset's prompt table (e.g. prompts of objects that are not in
 the scene: then "no box" is the right answer); ``--absent`` asks each instance for another object
 of the table that the image does not show. ``--set KEY=VALUE`` sets any option of the localiser
@@ -63,8 +66,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _format(name: str, s: dict) -> str:
+    candidates = f"  a candidate right {s['candidate_recall']:.3f}" if "candidate_recall" in s else ""
     return (f"{name:<14} {s['instances']:>5}  recall@0.5 {s['recall']:.3f}  mean IoU {s['mean_iou']:.3f}  "
-            f"no box {s['no_box']:.3f}  box elsewhere {s['box_elsewhere']:.3f}  {s['median_s']:.3f} s")
+            f"no box {s['no_box']:.3f}  box elsewhere {s['box_elsewhere']:.3f}{candidates}  {s['median_s']:.3f} s")
 
 
 def run(args: argparse.Namespace) -> int:

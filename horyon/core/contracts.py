@@ -82,11 +82,13 @@ class PoseMethod(Protocol):
 
 @dataclass
 class Localisation:
-    """A localiser's answer: the object's box in full-image pixels, or None with the reason."""
+    """A localiser's answer: the object's box in full-image pixels, or None with the reason;
+    ``candidates_xywh``: the boxes it chose among (the depth proposals), empty when it has none to show."""
 
     box_xywh: tuple[float, float, float, float] | None
     score: float = 1.0
     reason: str = ""
+    candidates_xywh: tuple[tuple[float, float, float, float], ...] = ()
 
 
 class Localiser(Protocol):

@@ -28,6 +28,7 @@ class LocalisationRecord:
     returned: bool  # a box came back
     score: float
     seconds: float
+    best_candidate_iou: float | None = None  # the best IoU among the boxes it chose from; None: none shown
 
 
 def box_iou_xywh(a: tuple, b: tuple) -> float:
@@ -37,6 +38,13 @@ def box_iou_xywh(a: tuple, b: tuple) -> float:
     inter = iw * ih
     union = a[2] * a[3] + b[2] * b[3] - inter
     return float(inter / union) if union > 0 else 0.0
+
+
+def best_candidate_iou(result: Any, gt_box: tuple) -> float | None:
+    """The best IoU with ``gt_box`` among the boxes ``result`` (a :class:`Localisation`) chose from,
+    or None when it shows none: how well the localiser could have done with the right choice."""
+    candidates = getattr(result, "candidates_xywh", ())
+    return max(box_iou_xywh(c, gt_box) for c in candidates) if candidates else None
 
 
 def evenly_spaced(ids: list[int], frames: int | None) -> list[int]:
@@ -86,19 +94,23 @@ def score_localiser(
                 returned = res.box_xywh is not None
                 iou = box_iou_xywh(res.box_xywh, gt_box) if returned and not absent else 0.0
                 out.append(LocalisationRecord(int(scene), int(im), int(inst.obj_id), prompt, iou, returned,
-                                              float(res.score or 0.0), seconds))
+                                              float(res.score or 0.0), seconds,
+                                              None if absent else best_candidate_iou(res, gt_box)))
     return out
 
 
 def summarise(records: list[LocalisationRecord], iou_threshold: float = 0.5) -> dict[str, float]:
     """{"instances", "recall", "mean_iou", "no_box", "box_elsewhere", "median_s"} of ``records``;
-    ``box_elsewhere``: a box came back with IoU below the threshold."""
+    ``box_elsewhere``: a box came back with IoU below the threshold. With candidate boxes shown
+    (:func:`best_candidate_iou`) also "candidate_recall": the share of records with a candidate
+    box that reaches the threshold (a record without candidates counts as none), the recall a
+    perfect choice among them would give."""
     if not records:
         return {"instances": 0}
     iou = np.array([r.iou for r in records])
     returned = np.array([r.returned for r in records])
     hit = iou >= iou_threshold
-    return {
+    out = {
         "instances": len(records),
         "recall": float(hit.mean()),
         "mean_iou": float(iou.mean()),
@@ -106,6 +118,10 @@ def summarise(records: list[LocalisationRecord], iou_threshold: float = 0.5) -> 
         "box_elsewhere": float((returned & ~hit).mean()),
         "median_s": float(np.median([r.seconds for r in records])),
     }
+    best = [r.best_candidate_iou for r in records]
+    if any(b is not None for b in best):
+        out["candidate_recall"] = float(np.mean([b is not None and b >= iou_threshold for b in best]))
+    return out
 
 
 def per_object(records: list[LocalisationRecord], iou_threshold: float = 0.5) -> dict[int, dict[str, float]]:
@@ -151,7 +167,7 @@ def score_pairs(
             returned = res.box_xywh is not None
             out.append(LocalisationRecord(int(s), int(im), int(pair.obj_id), prompt,
                                           box_iou_xywh(res.box_xywh, gt[k]) if returned else 0.0, returned,
-                                          float(res.score or 0.0), seconds))
+                                          float(res.score or 0.0), seconds, best_candidate_iou(res, gt[k])))
     return out
 
 

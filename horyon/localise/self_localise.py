@@ -266,6 +266,7 @@ class SelfLocaliser:
         reaches ``min_region_confidence`` (or, given, when the pair's confidence does not reach
         ``pair_threshold``, by default the same)."""
         confidence = float(probs[:-1].max())
+        candidates = tuple(tuple(float(v) for v in b) for b in props.boxes_xywh)
         decisive = confidence if pair_confidence is None else pair_confidence
         bar = self.min_region_confidence if pair_confidence is None or pair_threshold is None else pair_threshold
         if decisive < bar:
@@ -274,9 +275,9 @@ class SelfLocaliser:
                       if pair_confidence is None else
                       f"not found in the two views together (pair confidence {threshold}; this view's best of "
                       f"{len(props)} depth proposals {confidence:.2f})")
-            return Localisation(None, score=decisive, reason=f"{frame.name}: {prompt!r} {reason}")
+            return Localisation(None, score=decisive, reason=f"{frame.name}: {prompt!r} {reason}", candidates_xywh=candidates)
         k = int(np.argmax(probs[:-1])) if choice is None else int(choice)
-        return Localisation(tuple(float(v) for v in props.boxes_xywh[k]), score=float(probs[k]))
+        return Localisation(candidates[k], score=float(probs[k]), candidates_xywh=candidates)
 
     def localise_regions(self, frame: RGBDFrame, prompt: str) -> Localisation | None:
         """The region scorer's choice among the view's depth proposals, "not found" below
@@ -321,7 +322,7 @@ class SelfLocaliser:
             min_region_confidence=self.min_region_confidence,
             model=self._fingerprint,
         )
-        return Localisation(dets[0].box_xywh, dets[0].score) if dets else result
+        return Localisation(dets[0].box_xywh, dets[0].score, candidates_xywh=result.candidates_xywh) if dets else result
 
     def _candidates(self, probs: np.ndarray) -> np.ndarray:
         """Indices of the ``cross_view_candidates`` most probable regions (``probs`` with "not here" last)."""
