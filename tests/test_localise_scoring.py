@@ -130,6 +130,7 @@ def test_bench_localise_json_report(tmp_path, demo):
                  "--json", str(pairs_out)]) == 0
     pair_report = json.loads(pairs_out.read_text())
     assert pair_report["pair_summary"]["pairs"] * 2 == len(pair_report["records"])
+    assert pair_report["pair_summary"]["both_candidates_right"] >= pair_report["pair_summary"]["both_found"]
     sets = ["--set", "pair_decision=view", "--set", "cross_view_candidates=2"]
     assert main(["bench", "localise", "--dataset", str(DEMO), "--split", "train", "--pairs", str(DEMO / "pairs.csv"),
                  *sets, "--json", str(pairs_out)]) == 0
@@ -152,3 +153,5 @@ def test_pair_summary_counts_pairs_the_pose_stage_can_use():
     assert s == {"pairs": 3, "both_found": pytest.approx(1 / 3), "both_returned": pytest.approx(2 / 3)}
     with pytest.raises(ValueError):
         summarise_pairs(records[:3])
+    shown = [LocalisationRecord(1, 0, 1, "p", 0.0, True, 0.5, 0.1, b) for b in (0.9, 0.6, 0.9, 0.3, None, 0.8)]
+    assert summarise_pairs(shown)["both_candidates_right"] == pytest.approx(1 / 3)

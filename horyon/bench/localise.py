@@ -135,8 +135,10 @@ def run(args: argparse.Namespace) -> int:
         from horyon.localise.scoring import summarise_pairs
 
         pair_summary = summarise_pairs(records)
+        candidates = pair_summary.get("both_candidates_right")
         print(f"both views   {pair_summary['pairs']:>5}  both found (IoU ≥ 0.5) {pair_summary['both_found']:.3f}  "
-              f"both returned a box {pair_summary['both_returned']:.3f}")
+              f"both returned a box {pair_summary['both_returned']:.3f}"
+              + ("" if candidates is None else f"  a candidate right in both {candidates:.3f}"))
     if args.json is not None:
         report = {
             "dataset": str(args.dataset), "split": args.split, "crop": args.crop, "prompt_type": args.prompt_type,

@@ -174,11 +174,18 @@ def score_pairs(
 def summarise_pairs(records: list[LocalisationRecord], iou_threshold: float = 0.5) -> dict[str, float]:
     """{"pairs", "both_found", "both_returned"} of :func:`score_pairs` records of both views
     (anchor, query, anchor, ...): the share of pairs whose two boxes both have IoU ≥ the
-    threshold (a pair the pose stage can use), and whose two views both returned a box."""
+    threshold (a pair the pose stage can use), and whose two views both returned a box. With
+    candidate boxes shown also "both_candidates_right": the share of pairs with a right candidate
+    in both views (as :func:`summarise`'s ``candidate_recall``)."""
     if len(records) % 2:
         raise ValueError("summarise_pairs needs the records of both views of each pair")
     hit = np.array([r.iou >= iou_threshold for r in records]).reshape(-1, 2)
     returned = np.array([r.returned for r in records]).reshape(-1, 2)
-    return {"pairs": int(hit.shape[0]), "both_found": float(hit.all(1).mean()) if hit.size else 0.0,
-            "both_returned": float(returned.all(1).mean()) if returned.size else 0.0}
+    out = {"pairs": int(hit.shape[0]), "both_found": float(hit.all(1).mean()) if hit.size else 0.0,
+           "both_returned": float(returned.all(1).mean()) if returned.size else 0.0}
+    best = [r.best_candidate_iou for r in records]
+    if any(b is not None for b in best):
+        right = np.array([b is not None and b >= iou_threshold for b in best]).reshape(-1, 2)
+        out["both_candidates_right"] = float(right.all(1).mean())
+    return out
 
