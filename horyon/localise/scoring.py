@@ -11,11 +11,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import asdict, dataclass
-from typing import Any, Callable
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
 from horyon.geometry.crop import box_from_mask
+
+if TYPE_CHECKING:
+    from horyon.core.contracts import Localisation
 
 
 @dataclass
@@ -40,11 +43,20 @@ def box_iou_xywh(a: tuple, b: tuple) -> float:
     return float(inter / union) if union > 0 else 0.0
 
 
-def best_candidate_iou(result: Any, gt_box: tuple) -> float | None:
-    """The best IoU with ``gt_box`` among the boxes ``result`` (a :class:`Localisation`) chose from,
-    or None when it shows none: how well the localiser could have done with the right choice."""
-    candidates = getattr(result, "candidates_xywh", ())
+def best_candidate_iou(result: Localisation, gt_box: tuple) -> float | None:
+    """The best IoU with ``gt_box`` among the boxes ``result`` chose from, or None when it shows
+    none: how well the localiser could have done with the right choice."""
+    candidates = result.candidates_xywh
     return max(box_iou_xywh(c, gt_box) for c in candidates) if candidates else None
+
+
+def _candidates_right(records: list[LocalisationRecord], iou_threshold: float) -> np.ndarray | None:
+    """Per record, whether a candidate box reaches the threshold (none shown counts as no), or None
+    when no record shows candidates."""
+    best = [r.best_candidate_iou for r in records]
+    if all(b is None for b in best):
+        return None
+    return np.array([b is not None and b >= iou_threshold for b in best])
 
 
 def evenly_spaced(ids: list[int], frames: int | None) -> list[int]:
@@ -118,9 +130,9 @@ def summarise(records: list[LocalisationRecord], iou_threshold: float = 0.5) -> 
         "box_elsewhere": float((returned & ~hit).mean()),
         "median_s": float(np.median([r.seconds for r in records])),
     }
-    best = [r.best_candidate_iou for r in records]
-    if any(b is not None for b in best):
-        out["candidate_recall"] = float(np.mean([b is not None and b >= iou_threshold for b in best]))
+    right = _candidates_right(records, iou_threshold)
+    if right is not None:
+        out["candidate_recall"] = float(right.mean())
     return out
 
 
@@ -183,9 +195,8 @@ def summarise_pairs(records: list[LocalisationRecord], iou_threshold: float = 0.
     returned = np.array([r.returned for r in records]).reshape(-1, 2)
     out = {"pairs": int(hit.shape[0]), "both_found": float(hit.all(1).mean()) if hit.size else 0.0,
            "both_returned": float(returned.all(1).mean()) if returned.size else 0.0}
-    best = [r.best_candidate_iou for r in records]
-    if any(b is not None for b in best):
-        right = np.array([b is not None and b >= iou_threshold for b in best]).reshape(-1, 2)
-        out["both_candidates_right"] = float(right.all(1).mean())
+    right = _candidates_right(records, iou_threshold)
+    if right is not None:
+        out["both_candidates_right"] = float(right.reshape(-1, 2).all(1).mean())
     return out
 
