@@ -8,6 +8,7 @@ where matching is hardest (the YCB-Video pairs of issue #17 are 48–180° apart
     python benchmarks/ar_by_angle.py data/synth-val --split train RUN ...
 
 Each RUN is an OUTDIR of `horyon evaluate` (its per_pair.csv); a failed pair scores 0, as in the run.
+The runs must hold the same pairs (one pairs.csv), since their rows share one "pairs" count per bin.
 Prints a markdown table: pairs and mean AR (×100) per angle bin, one row per run.
 """
 
@@ -53,6 +54,23 @@ def by_angle(ar: np.ndarray, angle_deg: np.ndarray, bins: tuple[int, ...] = BINS
             for b in range(len(bins) - 1)]
 
 
+PAIR_KEY = ("scene_a", "im_a", "inst_a", "scene_q", "im_q", "inst_q")
+
+
+def read_runs(runs: list[Path]) -> list[list[dict]]:
+    """Each run's per_pair.csv rows; SystemExit naming the run when its pairs are not the first run's."""
+    out = []
+    for run in runs:
+        with open(run / "per_pair.csv", newline="") as f:
+            rows = list(csv.DictReader(f))
+        if out and sorted(tuple(r[k] for k in PAIR_KEY) for r in rows) != sorted(
+                tuple(r[k] for k in PAIR_KEY) for r in out[0]):
+            raise SystemExit(f"{run / 'per_pair.csv'}: its pairs are not those of {runs[0] / 'per_pair.csv'} "
+                             "(compare runs of one pairs.csv)")
+        out.append(rows)
+    return out
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("dataset", type=Path)
@@ -63,13 +81,11 @@ def main() -> None:
     ds = BopDataset(args.dataset, split=args.split, models=args.models)
     header = " | ".join(f"{a}–{b}°" for a, b in pairwise(BINS_DEG))
     print(f"| run | {header} | all |\n|---|" + "---|" * len(BINS_DEG))
-    counts = None
-    for run in args.runs:
-        with open(run / "per_pair.csv", newline="") as f:
-            rows = list(csv.DictReader(f))
+    counts: list[int] = []
+    for run, rows in zip(args.runs, read_runs(args.runs), strict=True):
         ar = np.array([float(r["ar"] or 0.0) for r in rows])
         cells = by_angle(ar, pair_angles(ds, rows))
-        counts = counts or [n for n, _ in cells]
+        counts = [n for n, _ in cells]
         print(f"| {run.name} | " + " | ".join(f"{100 * m:.1f}" for _, m in cells) + f" | {100 * ar.mean():.2f} |")
     print("| pairs | " + " | ".join(str(n) for n in counts) + f" | {sum(counts)} |")
 
