@@ -135,6 +135,10 @@ def test_bench_localise_json_report(tmp_path, demo):
     assert main(["bench", "localise", "--dataset", str(DEMO), "--split", "train", "--pairs", str(DEMO / "pairs.csv"),
                  *sets, "--json", str(pairs_out)]) == 0
     assert json.loads(pairs_out.read_text())["overrides"] == ["pair_decision=view", "cross_view_candidates=2"]
+    pairs_csv = ["--pairs", str(DEMO / "pairs.csv")]
+    demo_set = ["bench", "localise", "--dataset", str(DEMO), "--split", "train"]
+    assert main([*demo_set, *pairs_csv, "--absent"]) == 1  # every demo object is in both views: no pair to ask
+    assert main([*demo_set, *pairs_csv, "--absent", "--given-anchor-box"]) == 2
     for bad in ("no_such_key=1", "pair_decision=bogus"):  # an unknown key; a value the localiser refuses
         assert main(["bench", "localise", "--dataset", str(DEMO), "--split", "train", "--set", bad]) == 2
     with pytest.raises(SystemExit):
@@ -150,8 +154,32 @@ def test_pair_summary_counts_pairs_the_pose_stage_can_use():
 
     records = [rec(0.8), rec(0.6), rec(0.9), rec(0.2), rec(0.0, False), rec(0.7)]  # 3 pairs
     s = summarise_pairs(records)
-    assert s == {"pairs": 3, "both_found": pytest.approx(1 / 3), "both_returned": pytest.approx(2 / 3)}
+    assert s == {"pairs": 3, "both_found": pytest.approx(1 / 3), "both_returned": pytest.approx(2 / 3),
+                 "none_returned": 0.0}
+    assert summarise_pairs(records + [rec(0.0, False), rec(0.0, False)])["none_returned"] == pytest.approx(1 / 4)
     with pytest.raises(ValueError):
         summarise_pairs(records[:3])
     shown = [LocalisationRecord(1, 0, 1, "p", 0.0, True, 0.5, 0.1, b) for b in (0.9, 0.6, 0.9, 0.3, None, 0.8)]
     assert summarise_pairs(shown)["both_candidates_right"] == pytest.approx(1 / 3)
+
+
+def test_absent_pairs_ask_for_an_object_neither_view_shows(demo, monkeypatch):
+    from horyon.data.pairs import read_pairs
+    from horyon.localise.scoring import score_pairs, summarise_pairs
+
+    ds, prompts = demo
+    pairs = read_pairs(DEMO / "pairs.csv")
+    silent = ScriptedLocaliser(ds, standard(prompts), {})
+    assert score_pairs(silent, ds, pairs, prompts.prompt_for, absent=True) == []  # every demo object is shown
+    monkeypatch.setattr(ds, "object_ids", lambda: [1, 2, 3])
+    table = Prompts.from_dict({**{str(k): v for k, v in prompts.table.items()}, "3": {"standard": "green apple"}})
+    # a localiser that answers "green apple" with obj 1's box: boxes came back, none can be right
+    fooled = ScriptedLocaliser(ds, {"green apple": 1}, {1: "right"})
+    records = score_pairs(fooled, ds, pairs, table.prompt_for, absent=True)
+    assert len(records) == 2 * len(pairs) and all(r.prompt == "green apple" and r.iou == 0.0 for r in records)
+    assert all(r.best_candidate_iou is None for r in records)
+    s = summarise_pairs(records)
+    assert s["both_found"] == 0.0 and s["both_returned"] == 1.0 and s["none_returned"] == 0.0
+    assert summarise_pairs(score_pairs(silent, ds, pairs, table.prompt_for, absent=True))["none_returned"] == 1.0
+    with pytest.raises(ValueError, match="given anchor box"):
+        score_pairs(silent, ds, pairs, table.prompt_for, given_anchor=True, absent=True)

@@ -9,7 +9,8 @@ proposals it chose among has IoU ≥ 0.5 (the recall a perfect choice would give
 the proposals fail, not the scorer).
 ``--prompts FILE`` replaces the dataset's prompt table (e.g. prompts of objects that are not in
 the scene: then "no box" is the right answer); ``--absent`` asks each instance for another object
-of the table that the image does not show. ``--set KEY=VALUE`` sets any option of the localiser
+of the table that the image does not show (with ``--pairs``: that neither view shows; the pair
+line's "no box in either" is then the share rejected). ``--set KEY=VALUE`` sets any option of the localiser
 (:mod:`horyon.localise.config`). ``--json OUT`` writes the summary and every record.
 """
 
@@ -37,7 +38,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--detector", help="GroundingDINO folder or hub id for --crop gdino")
     p.add_argument("--prompt-type", default="standard", choices=list(PROMPT_TYPES))
     p.add_argument("--prompts", type=Path, help="prompts.json (obj_id → prompt types) used instead of the dataset's")
-    p.add_argument("--absent", action="store_true", help="ask for an object of the table that the image does not show")
+    p.add_argument("--absent", action="store_true", help="ask for an object of the table that the image (with --pairs: neither view) does not show")
     p.add_argument("--frames", type=int, default=25, help="images per scene, evenly spaced (default 25)")
     p.add_argument("--pairs", type=Path, help="pair list (horyon pairs): localise both views of each pair together, "
                    "as the pipeline does, and score both")
@@ -112,10 +113,11 @@ def run(args: argparse.Namespace) -> int:
         from horyon.data.pairs import read_pairs
         from horyon.localise.scoring import score_pairs
 
-        if args.absent:
-            raise HoryonInputError("--absent scores single views; leave out --pairs")
+        if args.absent and args.given_anchor_box:
+            raise HoryonInputError("--absent with --given-anchor-box: the given box would show the object; "
+                                   "leave out --given-anchor-box")
         pairs = read_pairs(args.pairs)[: args.limit]
-        records = score_pairs(localiser, ds, pairs, prompt_for, given_anchor=args.given_anchor_box)
+        records = score_pairs(localiser, ds, pairs, prompt_for, given_anchor=args.given_anchor_box, absent=args.absent)
     else:
         records = score_localiser(localiser, ds, prompt_for, frames=args.frames, min_visib=args.min_visib, absent=args.absent)
     if not records:
@@ -137,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         pair_summary = summarise_pairs(records)
         candidates = pair_summary.get("both_candidates_right")
         print(f"both views   {pair_summary['pairs']:>5}  both found (IoU ≥ 0.5) {pair_summary['both_found']:.3f}  "
-              f"both returned a box {pair_summary['both_returned']:.3f}"
+              f"both returned a box {pair_summary['both_returned']:.3f}  no box in either {pair_summary['none_returned']:.3f}"
               + ("" if candidates is None else f"  a candidate right in both {candidates:.3f}"))
     if args.json is not None:
         report = {

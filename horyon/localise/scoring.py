@@ -148,24 +148,38 @@ def records_to_json(records: list[LocalisationRecord]) -> list[dict]:
 
 def score_pairs(
     localiser: Callable, ds: Any, pairs: list[Any], prompt_for: Callable[[int], str], given_anchor: bool = False,
+    absent: bool = False, seed: int = 0,
 ) -> list[LocalisationRecord]:
     """Records of localising both views of each pair together, as the pipeline does
     (``localiser.localise_pair`` when it has one, else each view alone).
 
     ``given_anchor``: the anchor's box (of its ``mask_visib``) is given and only the query is
-    recorded (the half-known case); otherwise both views are recorded. ``seconds`` is the pair's
-    time, split evenly over the views asked."""
+    recorded (the half-known case); otherwise both views are recorded. ``absent``: each pair is
+    asked for a random object of the dataset that neither view shows (drawn from ``seed``; a pair
+    whose views show every object is left out), so "no box" is the right answer. ``seconds`` is
+    the pair's time, split evenly over the views asked."""
     from horyon.core.contracts import ViewHint
 
+    if absent and given_anchor:
+        raise ValueError("absent: the given anchor box would show the object; score absent pairs without it")
+    rng = np.random.default_rng(seed)
+    object_ids = np.array(sorted(ds.object_ids()))
     out = []
     for pair in pairs:
         views = ((pair.scene_a, pair.im_a, pair.inst_a), (pair.scene_q, pair.im_q, pair.inst_q))
+        obj = int(pair.obj_id)
+        if absent:
+            shown = [i.obj_id for s, im, _ in views for i in ds.instances(s, im)]
+            others = object_ids[~np.isin(object_ids, shown)]
+            if others.size == 0:
+                continue
+            obj = int(others[rng.integers(others.size)])
         frames = [ds.frame(s, im) for s, im, _ in views]
         gt = [box_from_mask(ds.mask(s, im, inst)) for s, im, inst in views]
         if any(b is None for b in gt):
             continue
         hints = (ViewHint(box_xywh=tuple(float(v) for v in gt[0])) if given_anchor else ViewHint(), ViewHint())
-        prompt = prompt_for(int(pair.obj_id))
+        prompt = prompt_for(obj)
         t0 = time.perf_counter()
         pair_fn = getattr(localiser, "localise_pair", None)
         if pair_fn is not None:
@@ -178,15 +192,17 @@ def score_pairs(
             (s, im, _), res = views[k], results[k]
             returned = res.box_xywh is not None
             out.append(LocalisationRecord(int(s), int(im), int(pair.obj_id), prompt,
-                                          box_iou_xywh(res.box_xywh, gt[k]) if returned else 0.0, returned,
-                                          float(res.score or 0.0), seconds, best_candidate_iou(res, gt[k])))
+                                          box_iou_xywh(res.box_xywh, gt[k]) if returned and not absent else 0.0,
+                                          returned, float(res.score or 0.0), seconds,
+                                          None if absent else best_candidate_iou(res, gt[k])))
     return out
 
 
 def summarise_pairs(records: list[LocalisationRecord], iou_threshold: float = 0.5) -> dict[str, float]:
-    """{"pairs", "both_found", "both_returned"} of :func:`score_pairs` records of both views
-    (anchor, query, anchor, ...): the share of pairs whose two boxes both have IoU ≥ the
-    threshold (a pair the pose stage can use), and whose two views both returned a box. With
+    """{"pairs", "both_found", "both_returned", "none_returned"} of :func:`score_pairs` records of
+    both views (anchor, query, anchor, ...): the share of pairs whose two boxes both have IoU ≥ the
+    threshold (a pair the pose stage can use), whose two views both returned a box, and whose
+    views returned none (the right answer for absent-object prompts). With
     candidate boxes shown also "both_candidates_right": the share of pairs with a right candidate
     in both views (as :func:`summarise`'s ``candidate_recall``)."""
     if len(records) % 2:
@@ -194,7 +210,8 @@ def summarise_pairs(records: list[LocalisationRecord], iou_threshold: float = 0.
     hit = np.array([r.iou >= iou_threshold for r in records]).reshape(-1, 2)
     returned = np.array([r.returned for r in records]).reshape(-1, 2)
     out = {"pairs": int(hit.shape[0]), "both_found": float(hit.all(1).mean()) if hit.size else 0.0,
-           "both_returned": float(returned.all(1).mean()) if returned.size else 0.0}
+           "both_returned": float(returned.all(1).mean()) if returned.size else 0.0,
+           "none_returned": float((~returned).all(1).mean()) if returned.size else 0.0}
     right = _candidates_right(records, iou_threshold)
     if right is not None:
         out["both_candidates_right"] = float(right.reshape(-1, 2).all(1).mean())
