@@ -67,6 +67,12 @@ def evenly_spaced(ids: list[int], frames: int | None) -> list[int]:
     return list(ids[::step][:frames])
 
 
+def _absent_object(object_ids: np.ndarray, shown: list[int], rng: np.random.Generator) -> int | None:
+    """A random one of ``object_ids`` that is not in ``shown`` (None when every object is shown)."""
+    others = object_ids[~np.isin(object_ids, shown)]
+    return int(others[rng.integers(others.size)]) if others.size else None
+
+
 def score_localiser(
     localiser: Callable, ds: Any, prompt_for: Callable[[int], str], frames: int | None = None,
     min_visib: float = 0.5, absent: bool = False, seed: int = 0,
@@ -92,12 +98,9 @@ def score_localiser(
                 gt_box = box_from_mask(ds.mask(scene, im, inst.inst))
                 if gt_box is None:
                     continue
-                obj = int(inst.obj_id)
-                if absent:
-                    others = object_ids[~np.isin(object_ids, [i.obj_id for i in instances])]
-                    if others.size == 0:
-                        continue
-                    obj = int(others[rng.integers(others.size)])
+                obj = _absent_object(object_ids, [i.obj_id for i in instances], rng) if absent else int(inst.obj_id)
+                if obj is None:
+                    continue
                 frame = frame if frame is not None else ds.frame(scene, im)
                 prompt = prompt_for(obj)
                 t0 = time.perf_counter()
@@ -167,13 +170,10 @@ def score_pairs(
     out = []
     for pair in pairs:
         views = ((pair.scene_a, pair.im_a, pair.inst_a), (pair.scene_q, pair.im_q, pair.inst_q))
-        obj = int(pair.obj_id)
-        if absent:
-            shown = [i.obj_id for s, im, _ in views for i in ds.instances(s, im)]
-            others = object_ids[~np.isin(object_ids, shown)]
-            if others.size == 0:
-                continue
-            obj = int(others[rng.integers(others.size)])
+        shown = [i.obj_id for s, im, _ in views for i in ds.instances(s, im)] if absent else []
+        obj = _absent_object(object_ids, shown, rng) if absent else int(pair.obj_id)
+        if obj is None:
+            continue
         frames = [ds.frame(s, im) for s, im, _ in views]
         gt = [box_from_mask(ds.mask(s, im, inst)) for s, im, inst in views]
         if any(b is None for b in gt):
