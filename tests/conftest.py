@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
 import os
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -13,6 +15,20 @@ REPO = Path(__file__).resolve().parents[1]
 SHARED = Path(os.environ.get("HORYON_SHARED", REPO.parent / "shared"))
 LMO_S2 = SHARED / "data" / "lmo-s2"
 METRIC_VECTORS = SHARED / "data" / "lmo-s2-metric-vectors"
+
+
+@pytest.fixture(scope="session")
+def load_benchmark():
+    """``load_benchmark("ar_by_angle")``: the script ``benchmarks/ar_by_angle.py`` as a module."""
+
+    def load(name: str):
+        spec = importlib.util.spec_from_file_location(name, REPO / "benchmarks" / f"{name}.py")
+        module = importlib.util.module_from_spec(spec)
+        sys.modules[name] = module
+        spec.loader.exec_module(module)
+        return module
+
+    return load
 
 
 @pytest.fixture(scope="session")

@@ -1,29 +1,15 @@
 """benchmarks/pair_threshold_sweep.py: pair confidences, the sweep and the documented rule, and the report check."""
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import numpy as np
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _module():
-    spec = importlib.util.spec_from_file_location("pair_threshold_sweep", ROOT / "benchmarks" / "pair_threshold_sweep.py")
-    module = importlib.util.module_from_spec(spec)
-    sys.modules["pair_threshold_sweep"] = module
-    spec.loader.exec_module(module)
-    return module
 
 
 def rec(score, iou=0.0, returned=True):
     return {"score": score, "iou": iou, "returned": returned}
 
 
-def test_pair_confidence_is_the_geometric_mean_and_a_missing_view_gives_zero():
-    m = _module()
+def test_pair_confidence_is_the_geometric_mean_and_a_missing_view_gives_zero(load_benchmark):
+    m = load_benchmark("pair_threshold_sweep")
     conf, hit = m.pair_confidences([rec(0.64, 0.9), rec(0.25, 0.7), rec(0.9, 0.9), rec(0.9, 0.3),
                                     rec(0.8, 0.9), rec(0.0, 0.0, returned=False)])
     assert conf == pytest.approx([0.4, 0.9, 0.0]) and hit.tolist() == [True, False, False]
@@ -31,8 +17,8 @@ def test_pair_confidence_is_the_geometric_mean_and_a_missing_view_gives_zero():
         m.pair_confidences([rec(0.5)])
 
 
-def test_sweep_and_rule():
-    m = _module()
+def test_sweep_and_rule(load_benchmark):
+    m = load_benchmark("pair_threshold_sweep")
     standard = [rec(0.64, 0.9), rec(0.25, 0.7), rec(0.09, 0.8), rec(0.04, 0.8)]  # confidences 0.4 and 0.06, both right
     absent = [rec(s) for s in (0.01, 0.01, 0.04, 0.04, 0.09, 0.09, 0.36, 0.36)]  # 0.01, 0.04, 0.09, 0.36
     rows = m.sweep(standard, absent, [0.05, 0.1, 0.5], share=0.75)
@@ -43,8 +29,8 @@ def test_sweep_and_rule():
     assert np.isclose(rows["t=0.5"]["absent_no_box"], 1.0) and rows["t=0.5"]["both_found"] == 0.0
 
 
-def test_reports_not_made_with_every_pair_found_are_refused_by_name():
-    m = _module()
+def test_reports_not_made_with_every_pair_found_are_refused_by_name(load_benchmark):
+    m = load_benchmark("pair_threshold_sweep")
     good = {"pairs": "p.csv", "given_anchor_box": False, "overrides": ["pair_min_confidence=1e-9"]}
     m.check_report(good, "a.json", 0.05)
     with pytest.raises(SystemExit, match="b.json: made without --set pair_min_confidence"):

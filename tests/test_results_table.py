@@ -1,25 +1,15 @@
 """benchmarks/results_table.py: the synthetic-validation sentence is read from the reports, never typed in."""
 
-import importlib.util
 import json
 from pathlib import Path
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-def _results_table():
-    spec = importlib.util.spec_from_file_location("results_table", ROOT / "benchmarks" / "results_table.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def _report(path: Path, instances: int, recall: float, no_box: float) -> None:
     path.write_text(json.dumps({"summary": {"instances": instances, "recall": recall, "no_box": no_box}}))
 
 
-def test_the_synthetic_sentence_reads_its_numbers_from_the_reports(tmp_path) -> None:
-    table = _results_table()
+def test_the_synthetic_sentence_reads_its_numbers_from_the_reports(tmp_path, load_benchmark) -> None:
+    table = load_benchmark("results_table")
     _report(tmp_path / "localise_standard.json", 402, 0.7741, 0.1)
     _report(tmp_path / "localise_absent.json", 402, 0.0, 0.7542)
     text = table.synthetic_sentence(tmp_path)
