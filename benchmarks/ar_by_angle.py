@@ -59,12 +59,13 @@ PAIR_KEY = ("scene_a", "im_a", "inst_a", "scene_q", "im_q", "inst_q")
 
 def read_runs(runs: list[Path]) -> list[list[dict]]:
     """Each run's per_pair.csv rows; SystemExit naming the run when its pairs are not the first run's."""
-    out = []
+    out, first_pairs = [], None
     for run in runs:
         with open(run / "per_pair.csv", newline="") as f:
             rows = list(csv.DictReader(f))
-        if out and sorted(tuple(r[k] for k in PAIR_KEY) for r in rows) != sorted(
-                tuple(r[k] for k in PAIR_KEY) for r in out[0]):
+        pairs = sorted(tuple(r[k] for k in PAIR_KEY) for r in rows)
+        first_pairs = pairs if first_pairs is None else first_pairs
+        if pairs != first_pairs:
             raise SystemExit(f"{run / 'per_pair.csv'}: its pairs are not those of {runs[0] / 'per_pair.csv'} "
                              "(compare runs of one pairs.csv)")
         out.append(rows)

@@ -113,9 +113,6 @@ def run(args: argparse.Namespace) -> int:
         from horyon.data.pairs import read_pairs
         from horyon.localise.scoring import score_pairs
 
-        if args.absent and args.given_anchor_box:
-            raise HoryonInputError("--absent with --given-anchor-box: the given box would show the object; "
-                                   "leave out --given-anchor-box")
         pairs = read_pairs(args.pairs)[: args.limit]
         records = score_pairs(localiser, ds, pairs, prompt_for, given_anchor=args.given_anchor_box, absent=args.absent)
     else:

@@ -15,6 +15,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
+from horyon.errors import HoryonInputError
 from horyon.geometry.crop import box_from_mask
 
 if TYPE_CHECKING:
@@ -164,14 +165,15 @@ def score_pairs(
     from horyon.core.contracts import ViewHint
 
     if absent and given_anchor:
-        raise ValueError("absent: the given anchor box would show the object; score absent pairs without it")
+        raise HoryonInputError("absent with given_anchor (--absent with --given-anchor-box): the given anchor box "
+                               "would show the object; score absent pairs without it")
     rng = np.random.default_rng(seed)
     object_ids = np.array(sorted(ds.object_ids()))
     out = []
     for pair in pairs:
         views = ((pair.scene_a, pair.im_a, pair.inst_a), (pair.scene_q, pair.im_q, pair.inst_q))
-        shown = [i.obj_id for s, im, _ in views for i in ds.instances(s, im)] if absent else []
-        obj = _absent_object(object_ids, shown, rng) if absent else int(pair.obj_id)
+        obj = (_absent_object(object_ids, [i.obj_id for s, im, _ in views for i in ds.instances(s, im)], rng)
+               if absent else int(pair.obj_id))
         if obj is None:
             continue
         frames = [ds.frame(s, im) for s, im, _ in views]
